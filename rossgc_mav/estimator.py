@@ -10,7 +10,9 @@ Two filters share one interface (``on_imu``, ``on_gps``, ``on_state``, ``estimat
     position + velocity update; baro height (its offset is a state, so GPS calibrates it) and
     magnetometer heading, each every ``aux_every`` IMU samples (25 Hz at 250 Hz), staggered so
     that a sample carries at most one update (GPS, baro or mag): a bounded step time.
-    filterpy's KalmanFilter carries the error covariance; the error is injected and reset after each update. GPS fixes
+    filterpy's KalmanFilter carries the error covariance and makes the measurement updates; the
+    error is injected and reset after each update. The IMU-rate step (nominal state and
+    P <- F P F^T + Q) is one compiled kernel, :func:`_ins_propagate`: it runs every sample. GPS fixes
     beyond the innovation gate are rejected; after 2 x max_rejections in a row one is accepted
     (re-converge on GPS rather than drift on the IMU).
 :class:`StateKf` (source "state") - linear KF on full or partial state messages
@@ -35,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
+from numba import njit
 
 from .frames import quat_from_euler, wrap_pi
 from .vehicle import N_STATE
@@ -152,22 +155,104 @@ def _qnormalise(q) -> tuple[float, float, float, float]:
     return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
 
-def _euler(q) -> tuple[float, float, float]:
-    """ZYX (phi, theta, psi) of a unit quaternion (frames.euler_from_quat, without the array overhead)."""
+@njit(cache=True)
+def _ins_propagate(p, v, q, bg, ba, P, gyro, f_b, dt, g, Qdiag):
+    """One IMU step of InsEkf: strapdown p, v, q (tuple [w x y z]) with body rate gyro - bg and
+    specific force f_b - ba (FLU) over dt [s], and the error covariance P <- F P F^T + diag(Qdiag)
+    for the 16 error states of the module docstring. Returns (p, v, q, world acceleration, P)."""
     w, x, y, z = q
-    return (math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
-            math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))),
-            math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    R = np.empty((3, 3))
+    R[0, 0], R[0, 1], R[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    R[1, 0], R[1, 1], R[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    R[2, 0], R[2, 1], R[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    Rf = R @ (f_b - ba)
+    acc = Rf.copy()
+    acc[2] -= g
+    p2 = p + v * dt + (0.5 * dt * dt) * acc
+    v2 = v + acc * dt
+    vx, vy, vz = (gyro[0] - bg[0]) * dt, (gyro[1] - bg[1]) * dt, (gyro[2] - bg[2]) * dt
+    a = math.sqrt(vx * vx + vy * vy + vz * vz)
+    s = 0.5 if a < 1e-12 else math.sin(0.5 * a) / a
+    bw, bx, by, bz = math.cos(0.5 * a), s * vx, s * vy, s * vz
+    qw = w * bw - x * bx - y * by - z * bz
+    qx = w * bx + x * bw + y * bz - z * by
+    qy = w * by - x * bz + y * bw + z * bx
+    qz = w * bz + x * by - y * bx + z * bw
+    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    F = np.eye(16)
+    for i in range(3):
+        F[i, 3 + i] = dt
+        for j in range(3):
+            F[3 + i, 12 + j] = -dt * R[i, j]
+            F[6 + i, 9 + j] = -dt * R[i, j]
+    # F[3:6, 6:9] = skew(-dt Rf)
+    F[3, 7], F[3, 8] = dt * Rf[2], -dt * Rf[1]
+    F[4, 6], F[4, 8] = -dt * Rf[2], dt * Rf[0]
+    F[5, 6], F[5, 7] = dt * Rf[1], -dt * Rf[0]
+    P2 = F @ P @ F.T
+    for i in range(16):
+        P2[i, i] += Qdiag[i]
+    return p2, v2, (qw / n, qx / n, qy / n, qz / n), acc, P2
 
 
-def _skew(v) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def _euler_rate_map(phi: float, theta: float) -> np.ndarray:
-    """W with euler_dot = W(phi, theta) body_rates (ZYX)."""
+@njit(cache=True)
+def _ins_output(p, v, q, gyro, bg, acc, lead, P, gyro_var):
+    """(state (12,), variances (12,)) of InsEkf in the paper order at lead [s] after the filter
+    time: the nominal state extrapolated with the last acceleration and body rate (the filter is
+    not propagated), attitude variances mapped from the world rotation error to ZYX Euler."""
+    w_b = gyro - bg
+    w, x, y, z = q
+    if lead > 0:
+        p = p + v * lead + 0.5 * acc * lead * lead
+        v = v + acc * lead
+        vx, vy, vz = w_b[0] * lead, w_b[1] * lead, w_b[2] * lead
+        a = math.sqrt(vx * vx + vy * vy + vz * vz)
+        s = 0.5 if a < 1e-12 else math.sin(0.5 * a) / a
+        bw, bx, by, bz = math.cos(0.5 * a), s * vx, s * vy, s * vz
+        w, x, y, z = (w * bw - x * bx - y * by - z * bz, w * bx + x * bw + y * bz - z * by,
+                      w * by - x * bz + y * bw + z * bx, w * bz + x * by - y * bx + z * bw)
+    phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    psi = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    state = np.empty(12)
+    state[0:3], state[6:9], state[9:12] = p, v, w_b
+    state[3], state[4], state[5] = phi, theta, psi
+    R = np.empty((3, 3))
+    R[0, 0], R[0, 1], R[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    R[1, 0], R[1, 1], R[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    R[2, 0], R[2, 1], R[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
     sf, cf, ct, tt = math.sin(phi), math.cos(phi), math.cos(theta), math.tan(theta)
-    return np.array([[1.0, sf * tt, cf * tt], [0.0, cf, -sf], [0.0, sf / ct, cf / ct]])
+    Wm = np.array([[1.0, sf * tt, cf * tt], [0.0, cf, -sf], [0.0, sf / ct, cf / ct]])  # euler_dot = W body rate
+    J = Wm @ R.T  # world rotation error -> Euler error
+    Patt = np.ascontiguousarray(P[6:9, 6:9])
+    JP = J @ Patt
+    cov = np.empty(12)
+    for i in range(3):
+        cov[i], cov[6 + i] = P[i, i], P[3 + i, 3 + i]
+        cov[3 + i] = JP[i, 0] * J[i, 0] + JP[i, 1] * J[i, 1] + JP[i, 2] * J[i, 2]
+        cov[9 + i] = gyro_var + P[9 + i, 9 + i]
+    return state, cov
+
+
+@njit(cache=True)
+def _nis(P, H, R, z):
+    """Normalised innovation squared z^T (H P H^T + R)^-1 z (z (k, 1)); inf if S is not positive definite."""
+    S = H @ P @ H.T + R
+    y = z[:, 0].copy()
+    n = y.shape[0]
+    L = np.zeros((n, n))  # Cholesky, then one forward substitution: nis = |L^-1 z|^2
+    for j in range(n):
+        d = S[j, j] - np.sum(L[j, :j] ** 2)
+        if not d > 0.0:
+            return np.inf
+        L[j, j] = math.sqrt(d)
+        for i in range(j + 1, n):
+            L[i, j] = (S[i, j] - np.sum(L[i, :j] * L[j, :j])) / L[j, j]
+    nis = 0.0
+    for i in range(n):
+        y[i] = (y[i] - np.sum(L[i, :i] * y[:i])) / L[i, i]
+        nis += y[i] * y[i]
+    return nis
 
 
 @dataclass
@@ -197,8 +282,6 @@ class InsEkf:
         self.bg, self.ba = np.zeros(3), np.zeros(3)
         self.b_baro = 0.0  # baro altitude - (baro_ref + z) [m]
         self._last_acc = np.zeros(3)
-        self._F = np.eye(_NX)
-        self._I3 = np.eye(3)
         self._Q: tuple[float, np.ndarray] | None = None  # (dt, Q) cache
         self.t_s: float | None = None  # filter time
         self._gyro = np.zeros(3)  # last raw gyro (FLU)
@@ -215,6 +298,17 @@ class InsEkf:
         self._H_baro[0, 2] = self._H_baro[0, 15] = 1.0
         self._H_mag = np.zeros((1, _NX))
         self._H_mag[0, 8] = 1.0
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Load the compiled kernels now (from numba's cache, or compile them once), not in the
+        first control period; nothing of the filter changes."""
+        z3 = np.zeros(3)
+        _ins_propagate(self.p, self.v, self.q, self.bg, self.ba, self.kf.P, z3, z3, 0.004, self.g,
+                       self._process_noise(0.004))
+        _ins_output(self.p, self.v, self.q, z3, self.bg, z3, 0.0, self.kf.P, 0.0)
+        for H in (self._H_gps, self._H_baro):
+            _nis(self.kf.P, H, np.eye(H.shape[0]), np.zeros((H.shape[0], 1)))
 
     # --- inputs ------------------------------------------------------------------------------
     def on_imu(self, m: ImuMeasurement) -> None:
@@ -277,23 +371,9 @@ class InsEkf:
         if self.t_s is None:
             return Estimate(float(t_s), np.full(N_STATE, np.nan), np.full(N_STATE, np.inf), False, math.inf,
                             "no IMU sample yet")
-        w = self._gyro - self.bg
-        lead = t_s - self.t_s  # extrapolate the nominal state (not the filter) to the control time
-        if lead > 0:
-            p = self.p + self.v * lead + 0.5 * self._last_acc * lead * lead
-            v = self.v + self._last_acc * lead
-            q = _qmul(self.q, _qexp(*(w * lead).tolist()))
-        else:
-            p, v, q = self.p, self.v, self.q
-        phi, theta, psi = _euler(q)
-        state = np.array(p.tolist() + [phi, theta, psi] + v.tolist() + w.tolist())
-        P = self.kf.P
-        d = P.diagonal()
-        J = _euler_rate_map(phi, theta) @ _dcm(q).T  # world rotation error -> Euler error
-        cov = np.empty(N_STATE)
-        cov[0:3], cov[6:9] = d[0:3], d[3:6]
-        cov[3:6] = ((J @ P[6:9, 6:9]) * J).sum(axis=1)
-        cov[9:12] = self.noise.gyro_rad_s ** 2 + d[9:12]
+        state, cov = _ins_output(self.p, self.v, self.q, self._gyro, self.bg, self._last_acc, t_s - self.t_s,
+                                 self.kf.P, self.noise.gyro_rad_s ** 2)
+        d = self.kf.P.diagonal()
         age_imu = t_s - self.t_s
         age_gps = math.inf if self._t_gps is None else t_s - self._t_gps
         reason = self._unhealthy_reason(age_imu, age_gps, d)
@@ -334,22 +414,11 @@ class InsEkf:
         self.t_s = m.t_s
 
     def _propagate(self, gyro: np.ndarray, f_b: np.ndarray, dt: float) -> None:
-        wx, wy, wz = ((gyro - self.bg) * dt).tolist()
-        R = _dcm(self.q)
-        Rf = R @ (f_b - self.ba)
-        acc = Rf - (0.0, 0.0, self.g)
-        self.p = self.p + self.v * dt + (0.5 * dt * dt) * acc
-        self.v = self.v + acc * dt
-        self.q = _qnormalise(_qmul(self.q, _qexp(wx, wy, wz)))
-        self._last_acc = acc
-        F = self._F  # identity except the blocks below, rewritten every step
-        F[0:3, 3:6] = self._I3 * dt
-        F[3:6, 6:9] = _skew(-dt * Rf)
-        F[3:6, 12:15] = -dt * R
-        F[6:9, 9:12] = -dt * R
-        self.kf.predict(F=F, Q=self._process_noise(dt))
+        self.p, self.v, self.q, self._last_acc, self.kf.P = _ins_propagate(
+            self.p, self.v, self.q, self.bg, self.ba, self.kf.P, gyro, f_b, dt, self.g, self._process_noise(dt))
 
     def _process_noise(self, dt: float) -> np.ndarray:
+        """(16,) diagonal of Q for an IMU step of dt [s]."""
         if self._Q is None or self._Q[0] != dt:
             nz = self.noise
             Q = np.zeros(_NX)
@@ -358,7 +427,7 @@ class InsEkf:
             Q[9:12] = nz.gyro_bias_rw_rad_s_sqrt_s ** 2 * dt
             Q[12:15] = nz.accel_bias_rw_m_s2_sqrt_s ** 2 * dt
             Q[15] = nz.baro_offset_rw_m_sqrt_s ** 2 * dt
-            self._Q = (dt, np.diag(Q))
+            self._Q = (dt, Q)
         return self._Q[1]
 
     def _fuse_gps(self, m: GpsMeasurement) -> None:
@@ -383,8 +452,7 @@ class InsEkf:
     def _update(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, gate: float, counted: bool) -> bool:
         """Gated error-state update, then injection into the nominal state. True if fused."""
         kf = self.kf
-        S = H @ kf.P @ H.T + R
-        nis = float((z.T @ np.linalg.solve(S, z))[0, 0])
+        nis = _nis(kf.P, H, R, z)
         if not math.isfinite(nis) or nis > gate:
             self.counters.rejected += 1
             if counted:

@@ -10,6 +10,8 @@ Quaternions are [w, x, y, z], Hamilton, body -> world, as in MAVLink.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
@@ -39,9 +41,13 @@ def state_to_ned(s: np.ndarray):
 
 def quat_from_euler(roll, pitch, yaw) -> np.ndarray:
     """[w, x, y, z] of ZYX Euler angles (any consistent frame pair)."""
-    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
-    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
-    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
+    if isinstance(roll, float) and isinstance(pitch, float) and isinstance(yaw, float):  # per-sample callers
+        cos, sin = math.cos, math.sin
+    else:
+        cos, sin = np.cos, np.sin
+    cr, sr = cos(roll / 2), sin(roll / 2)
+    cp, sp = cos(pitch / 2), sin(pitch / 2)
+    cy, sy = cos(yaw / 2), sin(yaw / 2)
     return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
                      cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
 

@@ -16,10 +16,41 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from .vehicle import N_INPUT, N_STATE, PDGains, Vehicle
 
-__all__ = ["QuadModel", "allocation_matrix", "nominal_gain", "pd_gain_matrix"]
+__all__ = ["QuadModel", "allocation_matrix", "eq10", "nominal_gain", "pd_gain_matrix"]
+
+
+@njit(cache=True, fastmath=False)
+def eq10(s, w, par, out):
+    """Eq. (10) for one state: out[:] = s_dot for state s (12,) and body wrench w (4,)
+    [T N, tau_phi, tau_theta, tau_psi N m]; par = QuadModel.params (m, g, Ixx, Iyy, Izz, Dx, Dy, Dz).
+    Compiled (numba): the SITL integrates it at 1000 Hz, the certifier and the training env call
+    it on batches; this is the only implementation of the dynamics."""
+    m, g, Ixx, Iyy, Izz, Dx, Dy, Dz = par[0], par[1], par[2], par[3], par[4], par[5], par[6], par[7]
+    phi, th, psi = s[3], s[4], s[5]
+    vx, vy, vz, p, q, r = s[6], s[7], s[8], s[9], s[10], s[11]
+    sf, cf, st, ct, ss, cs = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th), math.sin(psi), math.cos(psi)
+    tt = st / ct
+    a = w[0] / m
+    out[0], out[1], out[2] = vx, vy, vz
+    out[3] = p + sf * tt * q + cf * tt * r
+    out[4] = cf * q - sf * r
+    out[5] = (sf * q + cf * r) / ct
+    out[6] = a * (cs * st * cf + ss * sf) - Dx / m * vx
+    out[7] = a * (ss * st * cf - cs * sf) - Dy / m * vy
+    out[8] = -g + a * (ct * cf) - Dz / m * vz
+    out[9] = ((Iyy - Izz) * q * r + w[1]) / Ixx
+    out[10] = ((Izz - Ixx) * p * r + w[2]) / Iyy
+    out[11] = ((Ixx - Iyy) * p * q + w[3]) / Izz
+
+
+@njit(cache=True)
+def _eq10_rows(S, W, par, out):
+    for i in range(S.shape[0]):
+        eq10(S[i], W[i], par, out[i])
 
 
 def allocation_matrix(vehicle: Vehicle) -> np.ndarray:
@@ -64,13 +95,16 @@ class QuadModel:
     M_inv: np.ndarray  # (4, 4)
     hover_wrench: np.ndarray  # (4,) [m g, 0, 0, 0]
     hover_thrust: np.ndarray  # (4,) per motor [N]
+    params: np.ndarray  # (8,) [m kg, g m/s^2, Ixx, Iyy, Izz kg m^2, Dx, Dy, Dz N s/m]: what eq10 reads
 
     @classmethod
     def from_vehicle(cls, vehicle: Vehicle) -> "QuadModel":
         M = allocation_matrix(vehicle)
         M_inv = np.linalg.inv(M)
         hw = np.array([vehicle.mass_kg * vehicle.gravity_m_s2, 0.0, 0.0, 0.0])
-        return cls(vehicle, M, M_inv, hw, M_inv @ hw)
+        params = np.array([vehicle.mass_kg, vehicle.gravity_m_s2, *vehicle.inertia_kg_m2, *vehicle.drag_N_s_m],
+                          dtype=float)
+        return cls(vehicle, M, M_inv, hw, M_inv @ hw, params)
 
     # --- dynamics -------------------------------------------------------------------------
     def effective_wrench(self, w: np.ndarray, alpha: np.ndarray, alpha_model: str | None = None) -> np.ndarray:
@@ -92,33 +126,20 @@ class QuadModel:
         return self.f_wrench(s, w)
 
     def f_wrench(self, s: np.ndarray, w: np.ndarray) -> np.ndarray:
-        """s_dot for the wrench w actually acting on the body."""
+        """s_dot for the wrench w actually acting on the body (leading batch dimensions broadcast)."""
         s = np.asarray(s, dtype=float)
         w = np.asarray(w, dtype=float)
-        if s.ndim == 1 and w.ndim == 1:  # one state (the SITL plant): math on floats is ~10x faster
-            return np.array(self._rhs(*s.tolist(), *w.tolist(), math.sin, math.cos))
-        out = self._rhs(*np.moveaxis(s, -1, 0), *np.moveaxis(w, -1, 0), np.sin, np.cos)
-        return np.stack(np.broadcast_arrays(*out), axis=-1)
-
-    def _rhs(self, x, y, z, phi, th, psi, vx, vy, vz, p, q, r, T, tx, ty, tz, sin, cos):
-        """Eq. (10) component by component, for floats or arrays alike."""
-        v = self.vehicle
-        Ixx, Iyy, Izz = v.inertia_kg_m2
-        Dx, Dy, Dz = v.drag_N_s_m
-        m = v.mass_kg
-        sf, cf, st, ct, ss, cs = sin(phi), cos(phi), sin(th), cos(th), sin(psi), cos(psi)
-        tt = st / ct
-        a = T / m
-        return (vx, vy, vz,
-                p + sf * tt * q + cf * tt * r,
-                cf * q - sf * r,
-                (sf * q + cf * r) / ct,
-                a * (cs * st * cf + ss * sf) - Dx / m * vx,
-                a * (ss * st * cf - cs * sf) - Dy / m * vy,
-                -v.gravity_m_s2 + a * (ct * cf) - Dz / m * vz,
-                ((Iyy - Izz) * q * r + tx) / Ixx,
-                ((Izz - Ixx) * p * r + ty) / Iyy,
-                ((Ixx - Iyy) * p * q + tz) / Izz)
+        par = self.params
+        if s.ndim == 1 and w.ndim == 1:
+            out = np.empty(N_STATE)
+            eq10(np.ascontiguousarray(s), np.ascontiguousarray(w), par, out)
+            return out
+        batch = np.broadcast_shapes(s.shape[:-1], w.shape[:-1])
+        S = np.ascontiguousarray(np.broadcast_to(s, batch + (N_STATE,))).reshape(-1, N_STATE)
+        W = np.ascontiguousarray(np.broadcast_to(w, batch + (N_INPUT,))).reshape(-1, N_INPUT)
+        out = np.empty_like(S)
+        _eq10_rows(S, W, par, out)
+        return out.reshape(batch + (N_STATE,))
 
     # --- nominal controller ---------------------------------------------------------------
     def nominal_thrusts(self, s: np.ndarray, K: np.ndarray) -> np.ndarray:

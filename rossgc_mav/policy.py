@@ -1,5 +1,6 @@
 """The NN policy pi_NN of the certified loop u = hover + M^-1 K s + pi_NN(s), and its file
-format (``policies/*.npz``). numpy only: the flight service evaluates it every control step.
+format (``policies/*.npz``). numpy (and a numba kernel for one state): the flight service
+evaluates it every control step.
 
 pi_NN maps s (12,) -- paper state order, SI units (m, rad, m/s, rad/s), deviation from the
 reference -- to u_NN (4,) rotor-thrust corrections [N] in the vehicle file's motor order.
@@ -19,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from .certificate import file_sha256
 from .vehicle import N_INPUT, N_STATE
@@ -44,6 +46,16 @@ def forward(weights, biases, s: np.ndarray) -> np.ndarray:
     for W, b in zip(weights[:-1], biases[:-1]):
         h = np.maximum(h @ W.T + b, 0.0)
     return h @ weights[-1].T + biases[-1]
+
+
+@njit(cache=True)
+def _forward_one(weights, biases, s):
+    """forward() for one state s (in,), compiled: weights/biases are tuples of C-contiguous arrays."""
+    h = s
+    n = len(weights)
+    for i in range(n - 1):
+        h = np.maximum(weights[i] @ h + biases[i], 0.0)
+    return weights[n - 1] @ h + biases[n - 1]
 
 
 def local_jacobian(weights, biases, s: np.ndarray) -> np.ndarray:
@@ -77,9 +89,11 @@ class Policy:
     extra: dict = field(default_factory=dict)  # further metadata stored in the file
 
     def __post_init__(self):
-        # Hidden-layer scratch for the single-state fast path. One control loop calls a Policy;
-        # concurrent calls from several threads on one instance would share these buffers.
-        object.__setattr__(self, "_scratch", tuple(np.empty(W.shape[0]) for W in self.weights[:-1]))
+        # C-contiguous copies for the compiled single-state path (the stored arrays stay read-only)
+        object.__setattr__(self, "_c", (tuple(np.ascontiguousarray(W, dtype=float) for W in self.weights),
+                                        tuple(np.ascontiguousarray(b, dtype=float) for b in self.biases)))
+        if self.weights and self.weights[0].ndim == 2 and self.weights[0].shape[1] == N_STATE:
+            self(np.zeros(N_STATE))  # load the compiled kernel now, not in the first control period
 
     @property
     def layer_sizes(self) -> tuple[int, ...]:
@@ -92,13 +106,7 @@ class Policy:
             raise PolicyError(f"{self.source}: state must have shape (..., {N_STATE}), found {s.shape}")
         if s.ndim != 1:
             return forward(self.weights, self.biases, s)
-        h = s
-        for W, b, buf in zip(self.weights[:-1], self.biases[:-1], self._scratch):
-            np.dot(W, h, out=buf)
-            buf += b
-            np.maximum(buf, 0.0, out=buf)
-            h = buf
-        return self.weights[-1] @ h + self.biases[-1]
+        return _forward_one(*self._c, np.ascontiguousarray(s))
 
 
 def save_policy(path: str | Path, weights, biases, *, lipschitz_lipsdp: float, lipschitz_inf_product: float,

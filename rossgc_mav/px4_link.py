@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 import os
-import select
 import time
 from dataclasses import dataclass
 
@@ -30,6 +29,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from .estimator import GpsMeasurement, ImuMeasurement, StateMeasurement
 from .frames import FLIP, euler_from_quat
 from .geodetic import GeoOrigin
+from .polling import wait_readable
 
 __all__ = ["Decoder", "Px4Link", "Received", "MAV_MODE_FLAG_SAFETY_ARMED", "MAV_MODE_FLAG_HIL_ENABLED"]
 
@@ -254,6 +254,12 @@ _DECODERS = {"HIL_SENSOR": Decoder._hil_sensor, "HIL_GPS": Decoder._hil_gps,
              "ATTITUDE": Decoder._attitude, "LOCAL_POSITION_NED": Decoder._local_position_ned}
 
 
+def _datagram_parser() -> mavlink2.MAVLink:
+    p = mavlink2.MAVLink(None)
+    p.robust_parsing = True
+    return p
+
+
 class Px4Link:
     """MAVLink connection to a simulator speaking the PX4 simulator protocol.
 
@@ -262,10 +268,12 @@ class Px4Link:
     url : pymavlink connection string, e.g. "udpout:127.0.0.1:14560" (the simulator binds 14560).
     lockstep : set bit 0 of HIL_ACTUATOR_CONTROLS.flags.
     home : geodetic origin; None = the first valid fix.
+    spin_s : busy-poll window [s] of ``poll`` (rossgc_mav/polling.py): only for a simulator in
+        another process, where it saves the CPU wake-up on every lockstep hand-off.
     """
 
     def __init__(self, url: str, *, lockstep: bool = True, home: GeoOrigin | None = None, system_id: int = 1,
-                 component_id: int = 1):
+                 component_id: int = 1, spin_s: float = 0.0):
         os.environ.setdefault("MAVLINK20", "1")  # the simulator protocol needs MAVLink 2 (ODOMETRY, v2 peers)
         from pymavlink import mavutil  # imported here: the env var selects the wire protocol
 
@@ -274,8 +282,10 @@ class Px4Link:
                                                dialect="common", autoreconnect=True)
         self.conn.robust_parsing = True
         self._udp = isinstance(self.conn, mavutil.mavudp)
+        self._parser = _datagram_parser()
         self.decoder = Decoder(home)
         self.lockstep = lockstep
+        self.spin_s = spin_s
         self.armed = False
         self.sent_actuators = 0
         self._last_hb_wall = -math.inf
@@ -286,11 +296,7 @@ class Px4Link:
     def poll(self, timeout_s: float) -> list[Received]:
         """Wait up to timeout_s [s] for traffic, then decode everything queued."""
         out = []
-        try:
-            ready, _, _ = select.select([self.conn.fd], [], [], max(0.0, timeout_s))
-        except (OSError, ValueError):
-            return out
-        if not ready:
+        if not wait_readable([self.conn.fd], timeout_s, self.spin_s):
             return out
         for msg in self._datagram_messages() if self._udp else self._stream_messages():
             r = self.decoder.decode(msg)
@@ -299,8 +305,8 @@ class Px4Link:
         return out
 
     def _datagram_messages(self):
-        """UDP: each datagram holds whole messages, so each gets a fresh parser (a bad datagram
-        cannot swallow the next one)."""
+        """UDP: each datagram holds whole messages; after a malformed one the parser is replaced
+        (a bad datagram cannot swallow the next one)."""
         while True:
             try:
                 data = self.conn.recv()
@@ -309,15 +315,14 @@ class Px4Link:
                 return
             if not data:
                 return
-            parser = mavlink2.MAVLink(None)
-            parser.robust_parsing = True
             try:
-                msgs = parser.parse_buffer(data) or []
+                msgs = self._parser.parse_buffer(data) or []
             except Exception:  # noqa: BLE001 - pymavlink raises assorted errors on garbage
-                msgs = []
-            good = [m for m in msgs if m.get_type() != "BAD_DATA"]
-            if parser.buf_len() > 0 or len(good) < len(msgs) or not good:
+                msgs = None
+            good = [m for m in msgs or () if m.get_type() != "BAD_DATA"]
+            if msgs is None or self._parser.buf_len() > 0 or len(good) < len(msgs) or not good:
                 self.decoder.count("malformed datagram")
+                self._parser = _datagram_parser()  # the next datagram starts afresh
             yield from good
 
     def _stream_messages(self):

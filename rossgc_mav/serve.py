@@ -34,6 +34,7 @@ from .failsafe_supervisor import FailsafeSupervisor
 from .geodetic import GeoOrigin
 from .model import QuadModel, nominal_gain
 from .policy import Policy, PolicyError, check_against_certificate, load_policy
+from .polling import default_spin_s
 from .signing import SigningConfig, SigningError, load_key
 from .vehicle import Vehicle, VehicleError, load_vehicle
 
@@ -186,6 +187,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--home", default=None, help="geodetic origin lat,lon,alt (default: the first fix)")
     p.add_argument("--mag-declination-deg", type=float, default=0.0, help="magnetic declination, east positive")
     p.add_argument("--no-lockstep", action="store_true", help="do not set the lockstep flag")
+    p.add_argument("--spin-us", type=float, default=None, metavar="US",
+                   help="busy-poll the simulator link this long before sleeping (default: 2000 in lockstep on a "
+                        "machine with 2+ CPUs, else 0): saves the CPU wake-up on every hand-off; the simulator "
+                        "must be another process")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -230,7 +235,8 @@ def run(args: argparse.Namespace) -> int:
     if json_backend is not None:  # ArduPilot's JSON SITL backend speaks no MAVLink (ardupilot_link.py)
         link = ArduPilotJsonLink(json_backend)
     else:
-        link = Px4Link(args.sim, lockstep=not args.no_lockstep, home=home)
+        link = Px4Link(args.sim, lockstep=not args.no_lockstep, home=home,
+                       spin_s=default_spin_s(not args.no_lockstep, args.spin_us))
     estimator = make_estimator(args.source, gravity_m_s2=setup.vehicle.gravity_m_s2,
                                mag_declination_rad=math.radians(args.mag_declination_deg))
     announce, commanded = link.send_statustext, None

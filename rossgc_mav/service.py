@@ -177,6 +177,9 @@ class ServiceSummary:
     overruns: int = 0  # HIL_SENSOR samples that arrived while an earlier one was still unanswered
     step_p50_us: float = math.nan  # HIL_SENSOR decoded -> actuator sent, wall clock [us]
     step_p99_us: float = math.nan
+    step_max_us: float = math.nan
+    late_steps: int = 0  # steps (HIL_SENSOR decoded -> actuator sent) longer than the sensor period
+    stepping_wall_s: float = 0.0  # wall time from the first control step to the last (no start-up)
     stopped_by: str = ""  # "duration" | "condition" | "wall timeout" | "stop" | "link silent"
 
 
@@ -210,6 +213,8 @@ class FlightService:
         stopped_by = "stop"
         gc.freeze()  # the startup heap (numpy, scipy, pymavlink) is never garbage: keep the GC off it
         step_ns: list[int] = []
+        step_t: list[float] = []
+        wall_first = wall_last = 0.0
         seen_drops: set[str] = set()
         link.armed = True
         link.send_heartbeat()
@@ -249,6 +254,7 @@ class FlightService:
                 t = r.data.t_s
                 if t0 is None:
                     t0 = t
+                    wall_first = time.monotonic()
                     loop.event(t, f"service started: source {self.source}, "
                                   f"{'policy' if loop.controller.has_policy else 'PD only'}")
                 t_last = t
@@ -256,6 +262,8 @@ class FlightService:
                 rec = loop.step(t)
                 link.send_actuators(t, rec.control.controls)
                 step_ns.append(time.perf_counter_ns() - c0)
+                step_t.append(t)
+                wall_last = time.monotonic()
                 if self.source == "state" and (state_requested_at is None or (
                         not loop.estimator.counters.state and t - state_requested_at > 1.0)):
                     link.request_state_stream(self.state_rate_hz)
@@ -272,11 +280,14 @@ class FlightService:
         link.armed = False
         link.send_heartbeat()  # disarm: the simulator zeroes the motors
         mon = loop.monitor
-        p50, p99 = np.percentile(step_ns, [50, 99]) / 1e3 if step_ns else (math.nan, math.nan)
+        steps_us = np.array(step_ns) / 1e3
+        p50, p99, pmax = np.percentile(steps_us, [50, 99, 100]) if step_ns else (math.nan, math.nan, math.nan)
+        period_us = float(np.median(np.diff(step_t))) * 1e6 if len(step_t) > 1 else math.inf  # sensor period
         return ServiceSummary(steps=loop.steps, sim_time_s=0.0 if t0 is None else t_last - t0,
                               wall_time_s=time.monotonic() - wall0, fallbacks=mon.fallbacks,
                               engagements=mon.engagements, certified_fraction=loop.certified_fraction,
                               final_mode=mon.mode, link_drops=dict(link.decoder.drops),
                               estimator_rejections=loop.estimator.counters.rejected, resent_actuators=self.resent,
                               overruns=self.overruns, step_p50_us=float(p50), step_p99_us=float(p99),
-                              stopped_by=stopped_by)
+                              step_max_us=float(pmax), late_steps=int((steps_us > period_us).sum()),
+                              stepping_wall_s=wall_last - wall_first, stopped_by=stopped_by)

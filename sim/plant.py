@@ -19,9 +19,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from rossgc_mav.controller import thrust_from_command
-from rossgc_mav.model import QuadModel
+from rossgc_mav.model import QuadModel, eq10
 from rossgc_mav.vehicle import N_INPUT, N_STATE, Vehicle
 
 __all__ = ["AlphaSpec", "Plant", "TruthState", "MIN_PHYSICS_RATE_HZ"]
@@ -70,6 +71,42 @@ class TruthState:
     landed: bool
 
 
+@njit(cache=True)
+def _integrate(s, thrust, target, lag_keep, alphas, thrust_deviation, M, hover_w, par, h, ground_z, landed):
+    """alphas.shape[0] physics steps (module docstring, steps 2-4) on s (12,) and thrust (4,) in
+    place; ground_z = NaN: no ground. Returns whether the body is landed after the last step."""
+    w, k1, k2, k3, k4, tmp = np.empty(4), np.empty(12), np.empty(12), np.empty(12), np.empty(12), np.empty(12)
+    for i in range(alphas.shape[0]):
+        for j in range(4):
+            thrust[j] = target[j] + (thrust[j] - target[j]) * lag_keep
+        for r in range(4):  # QuadModel.effective_wrench of M thrust
+            mu = M[r, 0] * thrust[0] + M[r, 1] * thrust[1] + M[r, 2] * thrust[2] + M[r, 3] * thrust[3]
+            w[r] = hover_w[r] + (1.0 + alphas[i, r]) * (mu - hover_w[r]) if thrust_deviation else (1.0 + alphas[i, r]) * mu
+        eq10(s, w, par, k1)
+        if landed:
+            if k1[8] <= 0.0:  # thrust does not lift the weight: stay put
+                continue
+            landed = False
+        for j in range(12):
+            tmp[j] = s[j] + 0.5 * h * k1[j]
+        eq10(tmp, w, par, k2)
+        for j in range(12):
+            tmp[j] = s[j] + 0.5 * h * k2[j]
+        eq10(tmp, w, par, k3)
+        for j in range(12):
+            tmp[j] = s[j] + h * k3[j]
+        eq10(tmp, w, par, k4)
+        for j in range(12):
+            s[j] += (h / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        if s[2] < ground_z:  # False for NaN
+            landed = True
+            for j in range(12):  # on the ground plane, level, at rest, x y and yaw kept
+                if j != 0 and j != 1 and j != 5:
+                    s[j] = 0.0
+            s[2] = ground_z
+    return landed
+
+
 def _frozen(a) -> np.ndarray:
     a = np.array(a, dtype=float)
     a.flags.writeable = False
@@ -112,6 +149,7 @@ class Plant:
         self._steps = 0
         self._landed = ground_z_m is not None and s[2] <= ground_z_m
         self._accel: np.ndarray | None = None
+        self.advance(0)  # load the compiled kernel now, not in the first (timed) physics period
         if self._landed:
             self._settle_on_ground()
 
@@ -123,7 +161,9 @@ class Plant:
         c = np.asarray(controls, dtype=float).ravel()
         if c.size <= self._outputs.max():
             raise ValueError(f"controls has {c.size} channels; the vehicle uses output {self._outputs.max()}")
-        self._target = thrust_from_command(self.vehicle, np.nan_to_num(c[self._outputs], nan=0.0))
+        sel = c[self._outputs]
+        sel[np.isnan(sel)] = 0.0
+        self._target = thrust_from_command(self.vehicle, sel)
 
     def set_thrust_targets(self, thrusts_N) -> None:
         """Rotor thrust targets [N] in motor order, clipped to [0, max_thrust_N]."""
@@ -147,32 +187,24 @@ class Plant:
 
     def step(self) -> None:
         """Advance one physics step (see the module docstring for the scheme)."""
-        if self.alpha_spec.mode == "random":
-            self._alpha = self._rng.uniform(self._alpha_lo, self._alpha_hi)
-        self._thrust = self._target + (self._thrust - self._target) * self._lag_keep
-        w = self._wrench()  # held over the step, so QuadModel.f = f_wrench(s, w) in every stage
-        s = self._s
-        self._accel = None  # derived lazily in truth()
-        if self._landed:
-            if self.model.f_wrench(s, w)[8] <= 0.0:  # thrust does not lift the weight: stay put
-                self._accel = np.zeros(3)
-                self._steps += 1
-                return
-            self._landed = False
-        h = self.dt_s
-        k1 = self.model.f_wrench(s, w)
-        k2 = self.model.f_wrench(s + 0.5 * h * k1, w)
-        k3 = self.model.f_wrench(s + 0.5 * h * k2, w)
-        k4 = self.model.f_wrench(s + h * k3, w)
-        self._s = s + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        self._steps += 1
-        if self.ground_z_m is not None and self._s[2] < self.ground_z_m:
-            self._landed = True
-            self._settle_on_ground()
+        self.advance(1)
 
     def advance(self, n_steps: int) -> None:
-        for _ in range(n_steps):
-            self.step()
+        """Advance n_steps physics steps (one compiled call; alpha drawn per step)."""
+        if n_steps < 0:
+            raise ValueError(f"cannot advance {n_steps} steps")
+        if self.alpha_spec.mode == "random" and n_steps:
+            alphas = self._rng.uniform(self._alpha_lo, self._alpha_hi, size=(n_steps, N_INPUT))
+            self._alpha = alphas[-1]
+        else:
+            alphas = np.tile(self._alpha, (n_steps, 1))
+        m = self.model
+        ground = math.nan if self.ground_z_m is None else float(self.ground_z_m)
+        self._landed = _integrate(self._s, self._thrust, self._target, self._lag_keep, alphas,
+                                  self.alpha_model == "thrust_deviation", m.M, m.hover_wrench, m.params, self.dt_s,
+                                  ground, self._landed)
+        self._accel = np.zeros(3) if self._landed else None  # else derived lazily in truth()
+        self._steps += n_steps
 
     def truth(self) -> TruthState:
         if self._accel is None:

@@ -25,8 +25,8 @@ it steps. All time_usec are simulated time. Malformed datagrams are counted and 
 from __future__ import annotations
 
 import collections
+import gc
 import logging
-import select
 import socket
 import threading
 import time
@@ -36,6 +36,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from rossgc_mav.geodetic import PX4_SITL_ORIGIN, GeoOrigin
+from rossgc_mav.polling import wait_readable
 from rossgc_mav.vehicle import Vehicle
 
 from .plant import AlphaSpec, Plant, TruthState
@@ -67,6 +68,7 @@ class SimStats:
     malformed: int  # datagrams (UDP) or byte runs (TCP) that were not valid MAVLink
     foreign: int  # datagrams from an address other than the peer
     lockstep_steps: int  # sensor periods advanced on an actuator reply
+    late_periods: int  # real time: periods sent more than one period after they were due (plant fell behind)
     peer: tuple[str, int] | None
     peer_sysid: int | None
     armed: bool
@@ -108,6 +110,7 @@ class _UdpLink:
         self.sock.bind(addr)
         self.sock.setblocking(False)
         self.peer: tuple[str, int] | None = None
+        self._parser = _parser()
 
     def sockets(self) -> list[socket.socket]:
         return [self.sock]
@@ -123,9 +126,11 @@ class _UdpLink:
             except OSError as e:  # e.g. ICMP port unreachable from a vanished peer
                 log.debug("recv failed: %s", e)
                 break
-            parser = _parser()  # fresh per datagram: a bad one cannot poison the next
-            good, bad = _parse(parser, data)
-            out.append((good, bad + (not good and not bad) + (parser.buf_len() > 0), src))
+            good, bad = _parse(self._parser, data)
+            left = self._parser.buf_len() > 0
+            if bad or left:  # a bad datagram cannot poison the next: start the next one afresh
+                self._parser = _parser()
+            out.append((good, bad + (not good and not bad) + left, src))
         return out
 
     def write(self, buf: bytes) -> None:
@@ -218,7 +223,7 @@ class Px4Sim(ThreadedSim):
                  physics_rate_hz: float = 1000.0, sensor_rate_hz: float = 250.0, gps_rate_hz: float = 10.0,
                  motor_lag: bool = True, ground_z_m: float | None = 0.0, initial_state=None,
                  initial_thrusts_N=None, noise: SensorNoise = SensorNoise(), home: GeoOrigin = PX4_SITL_ORIGIN,
-                 heartbeat_timeout_s: float = 3.0, history_s: float = 600.0):
+                 heartbeat_timeout_s: float = 3.0, history_s: float = 600.0, spin_s: float = 0.0):
         plant_rng, sensor_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
         self.plant = Plant(vehicle, rate_hz=physics_rate_hz, alpha=alpha, alpha_model=alpha_model,
                            motor_lag=motor_lag, ground_z_m=ground_z_m, initial_state=initial_state,
@@ -227,6 +232,9 @@ class Px4Sim(ThreadedSim):
         self.steps_per_sensor = max(1, round(physics_rate_hz / sensor_rate_hz))
         self.sensor_period_s = self.steps_per_sensor * self.plant.dt_s
         self.lockstep = lockstep
+        # lockstep: busy-poll this long for the reply (rossgc_mav/polling.py); real time: poll
+        # through the last spin_s before each period is due
+        self.spin_s = spin_s
         self.heartbeat_timeout_s = heartbeat_timeout_s
         # seconds between messages of each optional stream; None = not streamed
         self._default_interval_s = {"gps": 1.0 / gps_rate_hz, "state": 1.0 / 50.0}
@@ -250,7 +258,7 @@ class Px4Sim(ThreadedSim):
         self._answered = False
         self._rt_anchor: tuple[float, float] | None = None  # (wall, sim) for realtime pacing
         self._c = dict(sensor_sent=0, gps_sent=0, state_sent=0, actuator_received=0, heartbeats=0,
-                       malformed=0, foreign=0, lockstep_steps=0)
+                       malformed=0, foreign=0, lockstep_steps=0, late_periods=0)
         self._truth = self.plant.truth()
         # truth at every sensor period, the last history_s simulated seconds
         self._log: collections.deque[TruthState] = collections.deque(
@@ -295,6 +303,7 @@ class Px4Sim(ThreadedSim):
         """Simulate duration_s (None: until stop()) or until wall_timeout_s has passed."""
         end_s = None if duration_s is None else self.plant.time_s + duration_s - 0.5 * self.sensor_period_s
         wall_end = None if wall_timeout_s is None else time.monotonic() + wall_timeout_s
+        gc.freeze()  # the start-up heap is never garbage: a full collection of it stalls a period
         while not self._stop.is_set() and (end_s is None or self.plant.time_s < end_s):
             if wall_end is not None and time.monotonic() >= wall_end:
                 break
@@ -317,7 +326,7 @@ class Px4Sim(ThreadedSim):
                 self._pending_wall = now
             if now >= deadline:
                 return False
-            self._pump(min(deadline - now, RESEND_S))
+            self._pump(min(deadline - now, RESEND_S), self.spin_s)
         self._answered = False
         self._pending_us = None
         self._advance()
@@ -333,9 +342,14 @@ class Px4Sim(ThreadedSim):
         while (now := time.monotonic()) < due:
             if now >= deadline:
                 return False
-            self._pump(min(due, deadline) - now)
+            # sleep, but poll through the last spin_s before the period is due (a wake-up from
+            # sleep is late by up to a few hundred us here: samples would bunch up)
+            self._pump(max(0.0, min(due, deadline) - now - self.spin_s))
         self._pump(0.0)
         self._advance()
+        if time.monotonic() - due > self.sensor_period_s:
+            with self._lock:
+                self._c["late_periods"] += 1
         if self._peer_alive(time.monotonic()):
             self._send_outputs()
         return True
@@ -412,12 +426,9 @@ class Px4Sim(ThreadedSim):
             self._c["state_sent"] += 1
 
     # --- receiving ----------------------------------------------------------------------------
-    def _pump(self, timeout_s: float) -> None:
+    def _pump(self, timeout_s: float, spin_s: float = 0.0) -> None:
         """Wait up to timeout_s for input, then handle everything that is queued."""
-        try:
-            ready, _, _ = select.select(self._link.sockets(), [], [], max(0.0, timeout_s))
-        except (OSError, ValueError):  # socket closed under us
-            return
+        ready = wait_readable(self._link.sockets(), timeout_s, spin_s)
         if ready:
             for good, bad, src in self._link.read(ready):
                 self._on_input(good, bad, src)

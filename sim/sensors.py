@@ -116,11 +116,15 @@ class SensorModel:
         self.home = home
         self.earth_field_ned = np.asarray(earth_field_ned_gauss, dtype=float)  # Zurich by default
         self._rng = rng if rng is not None else np.random.default_rng()
+        n = noise
+        self._imu_sigma = np.array([n.accel_m_s2] * 3 + [n.gyro_rad_s] * 3 + [n.mag_gauss] * 3 + [n.baro_hPa])
+        self._imu_noise = np.zeros((0, 10))  # a block of scaled draws, one row per sample
+        self._imu_row = 0
 
     def _kinematics(self, truth: TruthState):
         """(q body FRD -> NED, R_ned_from_frd, vel_ned_m_s, rates_frd_rad_s, specific force FRD m/s^2)."""
         _, euler, vel, rates = frames.state_to_ned(truth.state)
-        q = frames.quat_from_euler(*euler)
+        q = frames.quat_from_euler(*euler.tolist())
         R = _dcm_from_quat(q)
         accel_ned = frames.FLIP * truth.accel_m_s2
         f_frd = R.T @ (accel_ned - np.array([0.0, 0.0, self.g]))
@@ -131,14 +135,22 @@ class SensorModel:
             return np.zeros(n) if n else 0.0
         return self._rng.normal(0.0, sigma, n)
 
+    def _imu_draw(self) -> np.ndarray:
+        """(10,) noise of one HIL_SENSOR: accel (3), gyro (3), mag (3), baro (1); drawn in blocks
+        (one generator call per 256 samples instead of four per sample)."""
+        if self._imu_row >= len(self._imu_noise):
+            self._imu_noise = self._rng.standard_normal((256, 10)) * self._imu_sigma
+            self._imu_row = 0
+        self._imu_row += 1
+        return self._imu_noise[self._imu_row - 1]
+
     def imu(self, truth: TruthState) -> ImuSample:
         _, R, _, rates, f_frd = self._kinematics(truth)
-        nz = self.noise
-        alt = self.home.alt_m + truth.state[2]  # paper z is up
-        p = pressure_hPa_at(alt) + self._gauss(nz.baro_hPa)
-        return ImuSample(accel_frd_m_s2=f_frd + self._gauss(nz.accel_m_s2, 3),
-                         gyro_frd_rad_s=rates + self._gauss(nz.gyro_rad_s, 3),
-                         mag_frd_gauss=R.T @ self.earth_field_ned + self._gauss(nz.mag_gauss, 3),
+        nz = self._imu_draw()
+        alt = self.home.alt_m + float(truth.state[2])  # paper z is up
+        p = pressure_hPa_at(alt) + float(nz[9])
+        return ImuSample(accel_frd_m_s2=f_frd + nz[0:3], gyro_frd_rad_s=rates + nz[3:6],
+                         mag_frd_gauss=R.T @ self.earth_field_ned + nz[6:9],
                          abs_pressure_hPa=p, pressure_alt_m=_alt_at_pressure(p),
                          temperature_degC=15.0 - 0.0065 * alt, fields_updated=FIELDS_UPDATED_ALL)
 

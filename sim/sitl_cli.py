@@ -7,6 +7,7 @@ import logging
 import time
 
 from rossgc_mav.paths import DEFAULT_VEHICLE
+from rossgc_mav.polling import default_spin_s
 from rossgc_mav.vehicle import VehicleError, load_vehicle
 
 from .ardupilot_json import ArduPilotJsonSim
@@ -50,6 +51,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="override the vehicle file's alpha model")
     p.add_argument("--seed", type=int, default=None, help="seed for alpha and sensor noise")
     p.add_argument("--physics-rate", type=float, default=1000.0, metavar="HZ", help="physics rate, >= 500 Hz")
+    p.add_argument("--spin-us", type=float, default=None, metavar="US",
+                   help="lockstep: busy-poll for the autopilot's answer this long before sleeping; real time: poll "
+                        "through the last US of each period (default: 2000 in lockstep on 2+ CPUs, else 0)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="simulated seconds to run (default: until Ctrl-C)")
 
@@ -62,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         vehicle = load_vehicle(args.vehicle)
         sim = Px4Sim(vehicle, addr, transport=transport, lockstep=not args.realtime, seed=args.seed,
-                     alpha=args.alpha, alpha_model=args.alpha_model, physics_rate_hz=args.physics_rate)
+                     alpha=args.alpha, alpha_model=args.alpha_model, physics_rate_hz=args.physics_rate,
+                     spin_s=default_spin_s(not args.realtime, args.spin_us))
     except (VehicleError, ValueError) as e:
         print(f"rossgc sitl: {e}")
         return 2

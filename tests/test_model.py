@@ -65,3 +65,32 @@ def test_frames_roundtrip_and_quaternion():
     pos, eul, _, _ = frames.state_to_ned(np.r_[1, 2, 3, 0.1, 0.2, 0.3, np.zeros(6)])
     np.testing.assert_allclose(pos, [1, -2, -3])
     np.testing.assert_allclose(eul, [0.1, -0.2, -0.3])
+
+
+def test_eq10_kernel_matches_the_matrix_form_of_the_rigid_body(model, vehicle):
+    """The compiled eq. (10) against an independent matrix write-up: m a = R e_z T - m g e_z - D v,
+    euler_dot = W(phi, theta) omega, I omega_dot = tau - omega x I omega; batches broadcast."""
+    from rossgc_mav.frames import quat_from_euler
+
+    rng = np.random.default_rng(3)
+    S = rng.uniform(-1, 1, (40, 12)) * [5, 5, 5, 1.0, 1.0, 3.0, 3, 3, 3, 4, 4, 4]
+    Wr = rng.uniform([0, -1, -1, -0.2], [30, 1, 1, 0.2], (40, 4))
+    I = np.diag(vehicle.inertia_kg_m2)
+    m, g, D = vehicle.mass_kg, vehicle.gravity_m_s2, np.diag(vehicle.drag_N_s_m)
+    got = model.f_wrench(S, Wr)
+    for s, w, f in zip(S, Wr, got):
+        phi, th, psi = s[3:6]
+        qw, qx, qy, qz = quat_from_euler(float(phi), float(th), float(psi))
+        R = np.array([[1 - 2 * (qy ** 2 + qz ** 2), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
+                      [2 * (qx * qy + qw * qz), 1 - 2 * (qx ** 2 + qz ** 2), 2 * (qy * qz - qw * qx)],
+                      [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx ** 2 + qy ** 2)]])
+        Wm = np.array([[1, np.sin(phi) * np.tan(th), np.cos(phi) * np.tan(th)],
+                       [0, np.cos(phi), -np.sin(phi)],
+                       [0, np.sin(phi) / np.cos(th), np.cos(phi) / np.cos(th)]])
+        om = s[9:12]
+        want = np.concatenate([s[6:9], Wm @ om, (R @ [0, 0, w[0]] - [0, 0, m * g] - D @ s[6:9]) / m,
+                               np.linalg.solve(I, w[1:4] - np.cross(om, I @ om))])
+        np.testing.assert_allclose(f, want, rtol=1e-10, atol=1e-10)
+    np.testing.assert_array_equal(model.f_wrench(S, Wr[0]), model.f_wrench(S, np.tile(Wr[0], (40, 1))))
+    np.testing.assert_array_equal(model.f_wrench(S[3], Wr[3]), got[3])
+    assert model.f_wrench(S.reshape(4, 10, 12), Wr.reshape(4, 10, 4)).shape == (4, 10, 12)

@@ -3,6 +3,8 @@ on real UDP, and the whole service against the built-in SITL (sim.px4_sim) in lo
 import json
 import math
 import socket
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -21,6 +23,7 @@ from rossgc_mav.policy import load_policy
 from rossgc_mav.px4_link import Decoder, Px4Link
 from rossgc_mav.service import ControlLoop, FlightService
 from sim.px4_sim import Px4Sim
+from sim.sensors import SensorModel
 from tools.bench_loop import standin_certificate, standin_policy
 
 MAV = mavlink2.MAVLink(None)
@@ -152,6 +155,9 @@ def _sitl(vehicle, model, **kw):
     return sim
 
 
+_SITL_DECL_DEG = math.degrees(math.atan2(*SensorModel(9.81).earth_field_ned[1::-1]))  # rossgc sitl's field
+
+
 def _declination(sim):
     n, e, _ = sim.sensors.earth_field_ned
     return math.atan2(e, n)
@@ -272,9 +278,10 @@ def test_serve_flies_the_sitl_and_writes_the_log(vehicle, model, tmp_path, capsy
     pol = make_policy(tmp_path / "pol.npz", cert)
     sim = _sitl(vehicle, model)
     try:
+        # the simulator is a thread of this process: no busy-polling (it would hold the GIL the simulator needs)
         rc = _serve(["--sim", f"udpout:127.0.0.1:{sim.address[1]}", "--vehicle", vehicle.source,
                      "--certificate", str(cert), "--policy", str(pol), "--log", str(tmp_path / "run" / "x.mcap"),
-                     "--setpoint", "0,0,0,0", "--duration", "1.0", "--wall-timeout", "60"])
+                     "--setpoint", "0,0,0,0", "--duration", "1.0", "--wall-timeout", "60", "--spin-us", "0"])
     finally:
         sim.stop()
     assert rc == 0
@@ -282,6 +289,36 @@ def test_serve_flies_the_sitl_and_writes_the_log(vehicle, model, tmp_path, capsy
     logged = read_log(tmp_path / "run" / "x.mcap")
     assert len(logged["/control"]) == 251
     assert logged["/control"][-1][1]["mode"] == Mode.NN
+
+
+@pytest.mark.parametrize("spin_us", ["2000", "0"])
+def test_serve_and_sitl_as_processes_in_lockstep(vehicle, model, tmp_path, spin_us):
+    """The two CLIs as separate processes (as a user runs them), busy-polling or sleeping: every
+    sensor period is answered, the log has every step, the vehicle hovers."""
+    cert = make_certificate(vehicle, model, tmp_path / "cert.json")
+    pol = make_policy(tmp_path / "pol.npz", cert)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    sitl = subprocess.Popen([sys.executable, "-m", "rossgc_mav.cli", "sitl", "--vehicle", vehicle.source, "--udp",
+                             f"127.0.0.1:{port}", "--alpha", "off", "--seed", "4", "--spin-us", spin_us],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        serve = subprocess.run([sys.executable, "-m", "rossgc_mav.cli", "serve", "--sim", f"udpout:127.0.0.1:{port}",
+                                "--vehicle", vehicle.source, "--certificate", str(cert), "--policy", str(pol),
+                                "--log", str(tmp_path / "p.mcap"), "--mag-declination-deg", str(_SITL_DECL_DEG),
+                                "--duration", "3.0", "--wall-timeout", "120", "--spin-us", spin_us],
+                               capture_output=True, text=True, timeout=180)
+    finally:
+        sitl.terminate()
+        sitl_out = sitl.communicate(timeout=30)[0]
+    assert serve.returncode == 0, serve.stdout + serve.stderr
+    assert "stopped by duration" in serve.stdout
+    assert "lockstep" in sitl_out
+    logged = read_log(tmp_path / "p.mcap")
+    assert len(logged["/control"]) == 751
+    est = np.array([m[1]["state"] for m in logged["/estimate"]])
+    assert np.abs(est[-250:, 0:3]).max() < 0.2  # hovering at the origin setpoint
 
 
 def test_service_keeps_hover_against_a_real_time_simulator(vehicle, model):

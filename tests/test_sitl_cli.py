@@ -42,7 +42,10 @@ def test_lockstep_run_for_a_duration_with_status_lines(transport):
         times = []
         while proc.poll() is None:
             ap.mav.heartbeat_send(2, 12, mavlink2.MAV_MODE_FLAG_SAFETY_ARMED, 0, 4)
-            m = ap.recv_match(type="HIL_SENSOR", blocking=True, timeout=0.2)
+            try:
+                m = ap.recv_match(type="HIL_SENSOR", blocking=True, timeout=0.2)
+            except ConnectionResetError:  # the simulator reached its duration and closed the connection
+                break
             if m is not None:
                 times.append(m.time_usec)
                 ap.mav.hil_actuator_controls_send(m.time_usec, [0.7] * 4 + [0.0] * 12, 128, 1)

@@ -8,10 +8,19 @@
              is what the code costs; wall p99 on a loaded machine is mostly preemption).
              Target p99 < 200 us.
 2. latency   UDP loopback, a peer process sends HIL_SENSOR, the service answers
-             HIL_ACTUATOR_CONTROLS: send -> receive p50 / p99 [us], ping-pong.
-3. lockstep  built-in SITL (its own process) + service, lockstep: simulated / wall time (target >= 50x).
+             HIL_ACTUATOR_CONTROLS: send -> receive p50 / p99 [us], ping-pong (both sides busy-poll
+             as in lockstep, rossgc_mav/polling.py).
+3. lockstep  built-in SITL (its own process) + service, lockstep, both busy-polling: simulated / wall
+             time while stepping (target >= 50x), and end to end with the start-up.
+   floor     the same two-process HIL_SENSOR <-> HIL_ACTUATOR_CONTROLS exchange through pymavlink with
+             no physics, sensors, estimator or control: the most any Python pair of this protocol
+             reaches here (as a lockstep speed at 250 Hz).
 4. realtime  SITL in real-time mode at 500 Hz sensor rate: overruns (HIL_SENSOR samples that
-             arrived while an earlier one was unanswered) and the step time p50 / p99.
+             arrived while an earlier one was unanswered), late steps (the service's own step longer
+             than the period), the simulator's late periods (it fell behind the wall clock), step p50 /
+             p99 / max.
+   timer     the platform's floor for 4.: a bare Python loop waking every 2 ms (select, as the SITL
+             does) for the same time: wake-ups later than one period. Nothing of the project runs.
 
 Without the shipped certificate/policy it builds stand-ins (:func:`standin_certificate`,
 :func:`standin_policy`; the tests use them too): P of the linearised PD loop, a small random
@@ -24,6 +33,7 @@ import gc
 import math
 import multiprocessing as mp
 import os
+import select
 import socket
 import sys
 import tempfile
@@ -40,6 +50,7 @@ from rossgc_mav.controller import Controller
 from rossgc_mav.estimator import make_estimator
 from rossgc_mav.model import QuadModel, nominal_gain
 from rossgc_mav.policy import load_policy, save_policy, zero_output_at_origin
+from rossgc_mav.polling import default_spin_s, wait_readable
 from rossgc_mav.vehicle import Vehicle, load_vehicle
 
 __all__ = ["standin_certificate", "standin_policy"]
@@ -171,9 +182,15 @@ def _latency_peer(port_q, n: int, result_q) -> None:
     sock.bind(("127.0.0.1", 0))
     port_q.put(sock.getsockname()[1])
     mav = mavlink2.MAVLink(None)
-    sock.settimeout(10.0)
+    spin = default_spin_s(True)
+
+    def recv():
+        if not wait_readable([sock], 10.0, spin):
+            raise TimeoutError("no answer from the service in 10 s")
+        return sock.recvfrom(65536)
+
     while True:
-        data, addr = sock.recvfrom(65536)
+        data, addr = recv()
         if any(m.get_type() == "HEARTBEAT" for m in mav.parse_buffer(data) or []):
             break
     lat = []
@@ -184,7 +201,7 @@ def _latency_peer(port_q, n: int, result_q) -> None:
         t0 = time.perf_counter_ns()
         sock.sendto(buf, addr)
         while True:
-            data, _ = sock.recvfrom(65536)
+            data, _ = recv()
             if any(m.get_type() == "HIL_ACTUATOR_CONTROLS" and m.time_usec == t_us
                    for m in mav.parse_buffer(data) or []):
                 break
@@ -203,7 +220,7 @@ def bench_latency(vehicle, cert, policy, n: int) -> dict:
     peer.start()
     port = port_q.get(timeout=30)
     model = QuadModel.from_vehicle(vehicle)
-    link = Px4Link(f"udpout:127.0.0.1:{port}")
+    link = Px4Link(f"udpout:127.0.0.1:{port}", spin_s=default_spin_s(True))
     loop = ControlLoop(Controller(model, nominal_gain(vehicle), policy),
                        _estimator(vehicle), refmod.setpoint([0, 0, 0]),
                        certificate=cert)
@@ -222,10 +239,11 @@ def _sim_process(vehicle_path: str, port_q, lockstep: bool, sensor_rate_hz: floa
     v = load_vehicle(vehicle_path)
     sim = Px4Sim(v, ("127.0.0.1", 0), lockstep=lockstep, seed=0, ground_z_m=None,
                  initial_thrusts_N=QuadModel.from_vehicle(v).hover_thrust, sensor_rate_hz=sensor_rate_hz,
-                 physics_rate_hz=max(1000.0, 2 * sensor_rate_hz))
+                 physics_rate_hz=max(1000.0, 2 * sensor_rate_hz), spin_s=default_spin_s(lockstep))
     port_q.put(sim.address[1])
-    stats = sim.run(seconds + 2.0, wall_timeout_s=seconds * 3 + 60)
-    stats_q.put(stats.lockstep_steps)
+    # lockstep: one period past the service's last answer; real time: a little longer than the service
+    stats = sim.run(seconds + (1.5 / sensor_rate_hz if lockstep else 0.5), wall_timeout_s=seconds * 3 + 60)
+    stats_q.put((stats.lockstep_steps, stats.late_periods))
     sim.close()
 
 
@@ -241,7 +259,7 @@ def bench_sitl(vehicle_path: str, cert, policy, *, lockstep: bool, sensor_rate_h
     proc.start()
     port = port_q.get(timeout=30)
     model = QuadModel.from_vehicle(vehicle)
-    link = Px4Link(f"udpout:127.0.0.1:{port}", lockstep=lockstep)
+    link = Px4Link(f"udpout:127.0.0.1:{port}", lockstep=lockstep, spin_s=default_spin_s(lockstep))
     loop = ControlLoop(Controller(model, nominal_gain(vehicle), policy),
                        _estimator(vehicle), refmod.setpoint([0, 0, 0]),
                        certificate=cert)
@@ -249,11 +267,83 @@ def bench_sitl(vehicle_path: str, cert, policy, *, lockstep: bool, sensor_rate_h
     summary = FlightService(link, loop).run(seconds, wall_timeout_s=seconds * 3 + 60)
     wall = time.monotonic() - t0
     link.close()
-    proc.join(seconds + 30)
-    return {"sim_s": summary.sim_time_s, "wall_s": wall, "speed_x": summary.sim_time_s / wall,
-            "steps": summary.steps, "expected_steps": round(seconds * sensor_rate_hz) + 1,
-            "overruns": summary.overruns, "step_p50_us": summary.step_p50_us, "step_p99_us": summary.step_p99_us,
-            "stopped_by": summary.stopped_by}
+    _, sim_late = stats_q.get(timeout=seconds + 60)
+    proc.join(30)
+    out = {"sim_s": summary.sim_time_s, "wall_s": wall, "steps": summary.steps,
+           "expected_steps": round(seconds * sensor_rate_hz) + 1}
+    if lockstep:
+        out.update(speed_x=summary.sim_time_s / summary.stepping_wall_s, speed_with_startup_x=summary.sim_time_s / wall)
+    else:
+        out.update(overruns=summary.overruns, late_steps=summary.late_steps, sim_late_periods=sim_late)
+    out.update(step_p50_us=summary.step_p50_us, step_p99_us=summary.step_p99_us, step_max_us=summary.step_max_us,
+               stopped_by=summary.stopped_by)
+    return out
+
+
+def _floor_peer(port_q, n: int) -> None:
+    """Simulator side of bench_protocol_floor: answer each HIL_ACTUATOR_CONTROLS with a HIL_SENSOR."""
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.setblocking(False)
+    port_q.put(sock.getsockname()[1])
+    mav, spin = mavlink2.MAVLink(None), default_spin_s(True)
+    for k in range(n):
+        if not wait_readable([sock], 10.0, spin):
+            return
+        data, addr = sock.recvfrom(65536)
+        parser = mavlink2.MAVLink(None)  # fresh per datagram, as sim/px4_sim.py
+        parser.robust_parsing = True
+        parser.parse_buffer(data)
+        sock.sendto(mav.hil_sensor_encode(4000 * (k + 1), 0.0, 0.0, -9.8, 0.0, 0.0, 0.0, 0.2, 0.0, 0.4, 955.0, 0.0,
+                                          488.0, 15.0, 0x1FFF, 0).pack(mav), addr)
+
+
+def bench_protocol_floor(n: int) -> dict:
+    """Two processes exchanging HIL_ACTUATOR_CONTROLS / HIL_SENSOR through pymavlink, no other work."""
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    ctx = mp.get_context("fork")
+    port_q = ctx.Queue()
+    peer = ctx.Process(target=_floor_peer, args=(port_q, n), daemon=True)
+    peer.start()
+    addr = ("127.0.0.1", port_q.get(timeout=30))
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setblocking(False)
+    mav, spin = mavlink2.MAVLink(None), default_spin_s(True)
+    stamps = []
+    for k in range(n):
+        stamps.append(time.perf_counter())
+        sock.sendto(mav.hil_actuator_controls_encode(4000 * k, [0.5] * 16, 129, 1).pack(mav), addr)
+        if not wait_readable([sock], 10.0, spin):
+            break
+        parser = mavlink2.MAVLink(None)
+        parser.robust_parsing = True
+        parser.parse_buffer(sock.recvfrom(65536)[0])
+    peer.join(10)
+    sock.close()
+    cycle = np.diff(stamps[n // 10:])
+    return {"cycle_p50_us": float(np.median(cycle) * 1e6), "cycle_mean_us": float(cycle.mean() * 1e6),
+            "max_lockstep_speed_x": float(0.004 / cycle.mean())}
+
+
+def bench_timer_floor(seconds: float, period_s: float = 0.002) -> dict:
+    """A bare loop waking every period_s with select (as the real-time SITL waits): lateness."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    late = []
+    due = time.monotonic() + period_s
+    for _ in range(round(seconds / period_s)):
+        while (now := time.monotonic()) < due:
+            select.select([sock], [], [], due - now)
+        late.append(now - due)
+        due += period_s
+    sock.close()
+    late_us = np.array(late) * 1e6
+    return {"wakeups": len(late), "late_over_period": int((late_us > period_s * 1e6).sum()),
+            "late_p50_us": float(np.median(late_us)), "late_p99_us": float(np.percentile(late_us, 99)),
+            "late_max_us": float(late_us.max())}
 
 
 def main(argv=None) -> int:
@@ -290,8 +380,10 @@ def main(argv=None) -> int:
             ("UDP loopback sensor->actuator", bench_latency(vehicle, cert, policy, 2000)),
             ("lockstep vs built-in SITL", bench_sitl(args.vehicle, cert, policy, lockstep=True, sensor_rate_hz=250.0,
                                                      seconds=args.lockstep_s)),
+            ("lockstep floor: pymavlink ping-pong, no work", bench_protocol_floor(5000)),
             ("real time 500 Hz", bench_sitl(args.vehicle, cert, policy, lockstep=False, sensor_rate_hz=500.0,
-                                            seconds=args.realtime_s))]
+                                            seconds=args.realtime_s)),
+            ("timer floor: bare 2 ms select loop", bench_timer_floor(args.realtime_s))]
     for name, r in rows:
         print(f"{name:<50} " + ", ".join(f"{k}={v:.1f}" if isinstance(v, float) else f"{k}={v}" for k, v in r.items()))
     return 0
