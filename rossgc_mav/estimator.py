@@ -155,31 +155,46 @@ def _qnormalise(q) -> tuple[float, float, float, float]:
     return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
 
+# The kernels below are plain loops on purpose: numba compiles them in about a second, against
+# several seconds for the same maths written with @ and fancy slicing (paid on a fresh machine).
+@njit(cache=True)
+def _dcm_into(q, R):
+    """R (3, 3) <- rotation matrix of the unit quaternion q = (w, x, y, z), body -> world."""
+    w, x, y, z = q
+    R[0, 0], R[0, 1], R[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    R[1, 0], R[1, 1], R[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    R[2, 0], R[2, 1], R[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+
+
+@njit(cache=True)
+def _qmul_exp(q, vx, vy, vz):
+    """q * exp(v / 2): q rotated by the body rotation vector (vx, vy, vz) [rad], not normalised."""
+    w, x, y, z = q
+    a = math.sqrt(vx * vx + vy * vy + vz * vz)
+    s = 0.5 if a < 1e-12 else math.sin(0.5 * a) / a
+    bw, bx, by, bz = math.cos(0.5 * a), s * vx, s * vy, s * vz
+    return (w * bw - x * bx - y * by - z * bz, w * bx + x * bw + y * bz - z * by,
+            w * by - x * bz + y * bw + z * bx, w * bz + x * by - y * bx + z * bw)
+
+
 @njit(cache=True)
 def _ins_propagate(p, v, q, bg, ba, P, gyro, f_b, dt, g, Qdiag):
     """One IMU step of InsEkf: strapdown p, v, q (tuple [w x y z]) with body rate gyro - bg and
     specific force f_b - ba (FLU) over dt [s], and the error covariance P <- F P F^T + diag(Qdiag)
     for the 16 error states of the module docstring. Returns (p, v, q, world acceleration, P)."""
-    w, x, y, z = q
     R = np.empty((3, 3))
-    R[0, 0], R[0, 1], R[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
-    R[1, 0], R[1, 1], R[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
-    R[2, 0], R[2, 1], R[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
-    Rf = R @ (f_b - ba)
-    acc = Rf.copy()
-    acc[2] -= g
-    p2 = p + v * dt + (0.5 * dt * dt) * acc
-    v2 = v + acc * dt
-    vx, vy, vz = (gyro[0] - bg[0]) * dt, (gyro[1] - bg[1]) * dt, (gyro[2] - bg[2]) * dt
-    a = math.sqrt(vx * vx + vy * vy + vz * vz)
-    s = 0.5 if a < 1e-12 else math.sin(0.5 * a) / a
-    bw, bx, by, bz = math.cos(0.5 * a), s * vx, s * vy, s * vz
-    qw = w * bw - x * bx - y * by - z * bz
-    qx = w * bx + x * bw + y * bz - z * by
-    qy = w * by - x * bz + y * bw + z * bx
-    qz = w * bz + x * by - y * bx + z * bw
+    _dcm_into(q, R)
+    Rf, acc, p2, v2 = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    for i in range(3):
+        Rf[i] = R[i, 0] * (f_b[0] - ba[0]) + R[i, 1] * (f_b[1] - ba[1]) + R[i, 2] * (f_b[2] - ba[2])
+        acc[i] = Rf[i] - (g if i == 2 else 0.0)
+        p2[i] = p[i] + v[i] * dt + 0.5 * dt * dt * acc[i]
+        v2[i] = v[i] + acc[i] * dt
+    qw, qx, qy, qz = _qmul_exp(q, (gyro[0] - bg[0]) * dt, (gyro[1] - bg[1]) * dt, (gyro[2] - bg[2]) * dt)
     n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    F = np.eye(16)
+    F = np.zeros((16, 16))
+    for i in range(16):
+        F[i, i] = 1.0
     for i in range(3):
         F[i, 3 + i] = dt
         for j in range(3):
@@ -189,8 +204,20 @@ def _ins_propagate(p, v, q, bg, ba, P, gyro, f_b, dt, g, Qdiag):
     F[3, 7], F[3, 8] = dt * Rf[2], -dt * Rf[1]
     F[4, 6], F[4, 8] = -dt * Rf[2], dt * Rf[0]
     F[5, 6], F[5, 7] = dt * Rf[1], -dt * Rf[0]
-    P2 = F @ P @ F.T
+    FP = np.zeros((16, 16))
     for i in range(16):
+        for k in range(16):
+            f = F[i, k]
+            if f != 0.0:
+                for j in range(16):
+                    FP[i, j] += f * P[k, j]
+    P2 = np.zeros((16, 16))
+    for i in range(16):
+        for k in range(16):
+            f = F[i, k]
+            if f != 0.0:
+                for j in range(16):
+                    P2[j, i] += FP[j, k] * f
         P2[i, i] += Qdiag[i]
     return p2, v2, (qw / n, qx / n, qy / n, qz / n), acc, P2
 
@@ -200,58 +227,74 @@ def _ins_output(p, v, q, gyro, bg, acc, lead, P, gyro_var):
     """(state (12,), variances (12,)) of InsEkf in the paper order at lead [s] after the filter
     time: the nominal state extrapolated with the last acceleration and body rate (the filter is
     not propagated), attitude variances mapped from the world rotation error to ZYX Euler."""
-    w_b = gyro - bg
+    state, cov = np.empty(12), np.empty(12)
+    lead = max(lead, 0.0)
+    for i in range(3):
+        state[i] = p[i] + v[i] * lead + 0.5 * acc[i] * lead * lead
+        state[6 + i] = v[i] + acc[i] * lead
+        state[9 + i] = gyro[i] - bg[i]
+    q = _qmul_exp(q, state[9] * lead, state[10] * lead, state[11] * lead)
     w, x, y, z = q
-    if lead > 0:
-        p = p + v * lead + 0.5 * acc * lead * lead
-        v = v + acc * lead
-        vx, vy, vz = w_b[0] * lead, w_b[1] * lead, w_b[2] * lead
-        a = math.sqrt(vx * vx + vy * vy + vz * vz)
-        s = 0.5 if a < 1e-12 else math.sin(0.5 * a) / a
-        bw, bx, by, bz = math.cos(0.5 * a), s * vx, s * vy, s * vz
-        w, x, y, z = (w * bw - x * bx - y * by - z * bz, w * bx + x * bw + y * bz - z * by,
-                      w * by - x * bz + y * bw + z * bx, w * bz + x * by - y * bx + z * bw)
     phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    psi = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    state = np.empty(12)
-    state[0:3], state[6:9], state[9:12] = p, v, w_b
-    state[3], state[4], state[5] = phi, theta, psi
+    state[3], state[4], state[5] = phi, theta, math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     R = np.empty((3, 3))
-    R[0, 0], R[0, 1], R[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
-    R[1, 0], R[1, 1], R[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
-    R[2, 0], R[2, 1], R[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    _dcm_into(q, R)
     sf, cf, ct, tt = math.sin(phi), math.cos(phi), math.cos(theta), math.tan(theta)
-    Wm = np.array([[1.0, sf * tt, cf * tt], [0.0, cf, -sf], [0.0, sf / ct, cf / ct]])  # euler_dot = W body rate
-    J = Wm @ R.T  # world rotation error -> Euler error
-    Patt = np.ascontiguousarray(P[6:9, 6:9])
-    JP = J @ Patt
-    cov = np.empty(12)
+    Wm = np.empty((3, 3))  # euler_dot = Wm body rate
+    Wm[0, 0], Wm[0, 1], Wm[0, 2] = 1.0, sf * tt, cf * tt
+    Wm[1, 0], Wm[1, 1], Wm[1, 2] = 0.0, cf, -sf
+    Wm[2, 0], Wm[2, 1], Wm[2, 2] = 0.0, sf / ct, cf / ct
+    J = np.zeros((3, 3))  # world rotation error -> Euler error: Wm R^T
     for i in range(3):
-        cov[i], cov[6 + i] = P[i, i], P[3 + i, 3 + i]
-        cov[3 + i] = JP[i, 0] * J[i, 0] + JP[i, 1] * J[i, 1] + JP[i, 2] * J[i, 2]
-        cov[9 + i] = gyro_var + P[9 + i, 9 + i]
+        for j in range(3):
+            for k in range(3):
+                J[i, j] += Wm[i, k] * R[j, k]
+    for i in range(3):
+        c = 0.0
+        for j in range(3):
+            for k in range(3):
+                c += J[i, j] * P[6 + j, 6 + k] * J[i, k]
+        cov[i], cov[3 + i], cov[6 + i], cov[9 + i] = P[i, i], c, P[3 + i, 3 + i], gyro_var + P[9 + i, 9 + i]
     return state, cov
 
 
 @njit(cache=True)
 def _nis(P, H, R, z):
     """Normalised innovation squared z^T (H P H^T + R)^-1 z (z (k, 1)); inf if S is not positive definite."""
-    S = H @ P @ H.T + R
-    y = z[:, 0].copy()
-    n = y.shape[0]
+    n, m = H.shape
+    HP = np.zeros((n, m))
+    for i in range(n):
+        for k in range(m):
+            h = H[i, k]
+            if h != 0.0:
+                for j in range(m):
+                    HP[i, j] += h * P[k, j]
+    S = R.copy()
+    for i in range(n):
+        for j in range(n):
+            for k in range(m):
+                S[i, j] += HP[i, k] * H[j, k]
     L = np.zeros((n, n))  # Cholesky, then one forward substitution: nis = |L^-1 z|^2
+    y = np.empty(n)
+    nis = 0.0
     for j in range(n):
-        d = S[j, j] - np.sum(L[j, :j] ** 2)
+        d = S[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
         if not d > 0.0:
             return np.inf
         L[j, j] = math.sqrt(d)
         for i in range(j + 1, n):
-            L[i, j] = (S[i, j] - np.sum(L[i, :j] * L[j, :j])) / L[j, j]
-    nis = 0.0
-    for i in range(n):
-        y[i] = (y[i] - np.sum(L[i, :i] * y[:i])) / L[i, i]
-        nis += y[i] * y[i]
+            s = S[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / L[j, j]
+        s = z[j, 0]
+        for k in range(j):
+            s -= L[j, k] * y[k]
+        y[j] = s / L[j, j]
+        nis += y[j] * y[j]
     return nis
 
 

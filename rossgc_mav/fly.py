@@ -100,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
     todo = scenarios(args.short, governor=not args.no_governor, with_nn=policy_path is not None)
     jobs = [(sc, setup, out, args.alpha, args.source, args.seed, not args.no_report, args.governor_fraction)
             for sc in todo]
-    _preload()
+    _preload(setup.vehicle)
     if args.jobs > 1 and len(jobs) > 1:
         with mp.get_context("fork").Pool(min(args.jobs, len(jobs))) as pool:
             results = pool.starmap(fly_scenario, jobs)
@@ -113,10 +113,16 @@ def run(args: argparse.Namespace) -> int:
     return 0 if all(r["completed"] for r in results) else 1
 
 
-def _preload() -> None:
-    """Import the heavy modules (filterpy pulls in scipy.stats) once, before the workers fork."""
-    import sim.px4_sim  # noqa: F401
-    from . import estimator, flightlog, report  # noqa: F401
+def _preload(vehicle) -> None:
+    """Import the heavy modules (filterpy pulls in scipy.stats) and load the compiled kernels
+    (compiled once on a fresh machine) before the workers fork, so that they inherit them."""
+    from sim.plant import Plant
+
+    from . import flightlog, report  # noqa: F401
+    from .estimator import make_estimator
+
+    Plant(vehicle).truth()
+    make_estimator("sensors", gravity_m_s2=vehicle.gravity_m_s2)
 
 
 def fly_scenario(sc: Scenario, setup, out: Path, alpha: str, source: str, seed: int, plots: bool = True,
