@@ -118,7 +118,7 @@ class EkfNoise:
     mag_heading_rad: float = 0.05
 
 
-def make_estimator(source: str, *, gravity_m_s2: float, mag_declination_rad: float = 0.0,
+def make_estimator(source: str, *, gravity_m_s2: float, mag_declination_rad: float | None = 0.0,
                    limits: HealthLimits = HealthLimits()):
     """The estimator for a measurement source: "sensors" (INS EKF) or "state" (state KF)."""
     if source == "sensors":
@@ -157,6 +157,20 @@ def _qnormalise(q) -> tuple[float, float, float, float]:
 
 # The kernels below are plain loops on purpose: numba compiles them in about a second, against
 # several seconds for the same maths written with @ and fancy slicing (paid on a fresh machine).
+@njit(cache=True)
+def _left_mul(A, B):
+    """A @ B, skipping the zeros of A (F, H and I - K h are mostly zeros). With P symmetric,
+    A P A^T = _left_mul(A, _left_mul(A, P).T)."""
+    C = np.zeros((A.shape[0], B.shape[1]))
+    for i in range(A.shape[0]):
+        for k in range(A.shape[1]):
+            a = A[i, k]
+            if a != 0.0:
+                for j in range(B.shape[1]):
+                    C[i, j] += a * B[k, j]
+    return C
+
+
 @njit(cache=True)
 def _dcm_into(q, R):
     """R (3, 3) <- rotation matrix of the unit quaternion q = (w, x, y, z), body -> world."""
@@ -204,20 +218,8 @@ def _ins_propagate(p, v, q, bg, ba, P, gyro, f_b, dt, g, Qdiag):
     F[3, 7], F[3, 8] = dt * Rf[2], -dt * Rf[1]
     F[4, 6], F[4, 8] = -dt * Rf[2], dt * Rf[0]
     F[5, 6], F[5, 7] = dt * Rf[1], -dt * Rf[0]
-    FP = np.zeros((16, 16))
+    P2 = _left_mul(F, _left_mul(F, P).T)
     for i in range(16):
-        for k in range(16):
-            f = F[i, k]
-            if f != 0.0:
-                for j in range(16):
-                    FP[i, j] += f * P[k, j]
-    P2 = np.zeros((16, 16))
-    for i in range(16):
-        for k in range(16):
-            f = F[i, k]
-            if f != 0.0:
-                for j in range(16):
-                    P2[j, i] += FP[j, k] * f
         P2[i, i] += Qdiag[i]
     return p2, v2, (qw / n, qx / n, qy / n, qz / n), acc, P2
 
@@ -262,19 +264,8 @@ def _ins_output(p, v, q, gyro, bg, acc, lead, P, gyro_var):
 @njit(cache=True)
 def _nis(P, H, R, z):
     """Normalised innovation squared z^T (H P H^T + R)^-1 z (z (k, 1)); inf if S is not positive definite."""
-    n, m = H.shape
-    HP = np.zeros((n, m))
-    for i in range(n):
-        for k in range(m):
-            h = H[i, k]
-            if h != 0.0:
-                for j in range(m):
-                    HP[i, j] += h * P[k, j]
-    S = R.copy()
-    for i in range(n):
-        for j in range(n):
-            for k in range(m):
-                S[i, j] += HP[i, k] * H[j, k]
+    n = H.shape[0]
+    S = R + _left_mul(H, _left_mul(H, P).T)
     L = np.zeros((n, n))  # Cholesky, then one forward substitution: nis = |L^-1 z|^2
     y = np.empty(n)
     nis = 0.0
@@ -298,6 +289,32 @@ def _nis(P, H, R, z):
     return nis
 
 
+@njit(cache=True)
+def _scalar_update(P, h, r, y):
+    """Kalman update of the error state (prior 0) by one scalar measurement with residual y,
+    row h (n,) and variance r: (nis, dx (n,), P in Joseph form (I - K h) P (I - K h)^T + r K K^T)."""
+    n = P.shape[0]
+    Ph = np.zeros(n)
+    for i in range(n):
+        for j in range(n):
+            Ph[i] += P[i, j] * h[j]
+    s = r
+    for i in range(n):
+        s += h[i] * Ph[i]
+    if not s > 0.0:
+        return np.inf, np.zeros(n), P.copy()
+    K = Ph / s
+    A = np.zeros((n, n))  # I - K h
+    for i in range(n):
+        for j in range(n):
+            A[i, j] = (1.0 if i == j else 0.0) - K[i] * h[j]
+    P2 = _left_mul(A, _left_mul(A, P).T)
+    for i in range(n):
+        for j in range(n):
+            P2[i, j] += r * K[i] * K[j]
+    return y * y / s, K * y, P2
+
+
 @dataclass
 class _Counters:
     imu: int = 0
@@ -312,11 +329,13 @@ class _Counters:
 class InsEkf:
     """Error-state INS EKF on IMU + GPS (+ baro, mag). See the module docstring."""
 
-    def __init__(self, gravity_m_s2: float, *, mag_declination_rad: float = 0.0, noise: EkfNoise = EkfNoise(),
+    def __init__(self, gravity_m_s2: float, *, mag_declination_rad: float | None = 0.0, noise: EkfNoise = EkfNoise(),
                  limits: HealthLimits = HealthLimits(), aux_every: int = 10):
         self.g = float(gravity_m_s2)
         self.noise, self.limits, self.aux_every = noise, limits, int(aux_every)
-        self.mag_ref_heading = -float(mag_declination_rad)  # heading of the earth field in NWU
+        # heading of the earth field in NWU; None: not known yet (no home position), IMU samples
+        # wait for set_mag_declination (the initial heading is taken from the magnetometer)
+        self.mag_ref_heading = None if mag_declination_rad is None else -float(mag_declination_rad)
         kf = KalmanFilter(dim_x=_NX, dim_z=6)
         kf.P = _P0.copy()
         self.kf = kf
@@ -350,12 +369,21 @@ class InsEkf:
         _ins_propagate(self.p, self.v, self.q, self.bg, self.ba, self.kf.P, z3, z3, 0.004, self.g,
                        self._process_noise(0.004))
         _ins_output(self.p, self.v, self.q, z3, self.bg, z3, 0.0, self.kf.P, 0.0)
-        for H in (self._H_gps, self._H_baro):
-            _nis(self.kf.P, H, np.eye(H.shape[0]), np.zeros((H.shape[0], 1)))
+        _nis(self.kf.P, self._H_gps, np.eye(6), np.zeros((6, 1)))
+        _scalar_update(self.kf.P, self._H_baro[0], 1.0, 0.0)
 
     # --- inputs ------------------------------------------------------------------------------
+    def set_mag_declination(self, rad: float) -> None:
+        """The magnetic declination [rad, east positive], when it was not known at construction."""
+        if self.mag_ref_heading is not None:
+            raise ValueError("the magnetic declination is already set")
+        self.mag_ref_heading = -float(rad)
+
     def on_imu(self, m: ImuMeasurement) -> None:
         self.counters.imu += 1
+        if self.mag_ref_heading is None:
+            self.counters.stale += 1
+            return
         if self.t_s is None:
             self._initialise(m)
         elif self.t_s - _MAX_GAP_S <= m.t_s <= self.t_s:
@@ -413,7 +441,8 @@ class InsEkf:
     def estimate(self, t_s: float) -> Estimate:
         if self.t_s is None:
             return Estimate(float(t_s), np.full(N_STATE, np.nan), np.full(N_STATE, np.inf), False, math.inf,
-                            "no IMU sample yet")
+                            "no IMU sample yet" if self.mag_ref_heading is not None
+                            else "magnetic declination not known yet (no home position)")
         state, cov = _ins_output(self.p, self.v, self.q, self._gyro, self.bg, self._last_acc, t_s - self.t_s,
                                  self.kf.P, self.noise.gyro_rad_s ** 2)
         d = self.kf.P.diagonal()
@@ -493,9 +522,15 @@ class InsEkf:
         return float(wrap_pi(self.mag_ref_heading - math.atan2(mw[1], mw[0])))
 
     def _update(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, gate: float, counted: bool) -> bool:
-        """Gated error-state update, then injection into the nominal state. True if fused."""
+        """Gated error-state update, then injection into the nominal state. True if fused.
+        A scalar measurement (baro, mag heading: one in five samples) takes the compiled
+        :func:`_scalar_update`; the 6-D GPS fix takes filterpy's update."""
         kf = self.kf
-        nis = _nis(kf.P, H, R, z)
+        scalar = H.shape[0] == 1
+        if scalar:
+            nis, dx, P_post = _scalar_update(kf.P, H[0], float(R[0, 0]), float(z[0, 0]))
+        else:
+            nis = _nis(kf.P, H, R, z)
         if not math.isfinite(nis) or nis > gate:
             self.counters.rejected += 1
             if counted:
@@ -508,8 +543,11 @@ class InsEkf:
                 return False
         if counted:
             self.counters.consecutive_rejections = 0
-        kf.update(z, R=R, H=H)
-        dx = kf.x[:, 0]
+        if scalar:
+            kf.P = P_post
+        else:
+            kf.update(z, R=R, H=H)
+            dx = kf.x[:, 0]
         self.p = self.p + dx[0:3]
         self.v = self.v + dx[3:6]
         self.q = _qnormalise(_qmul(_qexp(*dx[6:9].tolist()), self.q))

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import paths
+from . import geomag, paths
 from . import reference as refmod
 from .certificate import Certificate, CertificateError, load_certificate
 from .controller import Controller
@@ -141,6 +141,34 @@ def _parse_setpoint(text: str) -> tuple[float, float, float, float]:
     return vals[0], vals[1], vals[2], vals[3]
 
 
+def _declination(args, home: GeoOrigin | None):
+    """(declination [rad] or None, on_home hook or None) for the INS filter: --mag-declination-deg,
+    else the World Magnetic Model at --home, else at the first fix (the filter waits for it)."""
+    if args.mag_declination_deg is not None:
+        return math.radians(args.mag_declination_deg), None
+    if args.source != "sensors":
+        return 0.0, None
+    if home is not None:
+        try:
+            d = geomag.declination_rad(home)
+        except ValueError as e:
+            raise StartupError(f"magnetic declination at --home: {e}") from None
+        print(f"rossgc serve: magnetic declination {math.degrees(d):+.2f} deg ({geomag.MODEL} at --home)")
+        return d, None
+
+    def on_home(h: GeoOrigin, estimator, announce) -> None:
+        try:
+            d, how = geomag.declination_rad(h), geomag.MODEL
+        except ValueError as e:
+            d, how = 0.0, f"{e}; 0 used, give --mag-declination-deg"
+        text = f"mag declination {math.degrees(d):+.2f} deg ({how}) at {h.lat_deg:.5f},{h.lon_deg:.5f}"
+        estimator.set_mag_declination(d)
+        print(f"rossgc serve: {text}", flush=True)
+        announce(text[:50], 6)
+
+    return None, on_home
+
+
 def _parse_home(text: str | None) -> GeoOrigin | None:
     if text is None:
         return None
@@ -185,7 +213,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, help="seconds of sensor time to fly (default: forever)")
     p.add_argument("--wall-timeout", type=float, default=None, help="stop after this many wall-clock seconds")
     p.add_argument("--home", default=None, help="geodetic origin lat,lon,alt (default: the first fix)")
-    p.add_argument("--mag-declination-deg", type=float, default=0.0, help="magnetic declination, east positive")
+    p.add_argument("--mag-declination-deg", type=float, default=None,
+                   help="magnetic declination [deg], east positive (default: the World Magnetic Model at --home, "
+                        "else at the first GPS fix; jMAVSim's fixed field: 2.05)")
     p.add_argument("--no-lockstep", action="store_true", help="do not set the lockstep flag")
     p.add_argument("--spin-us", type=float, default=None, metavar="US",
                    help="busy-poll the simulator link this long before sleeping (default: 2000 in lockstep on a "
@@ -210,6 +240,7 @@ def run(args: argparse.Namespace) -> int:
         setup = load_setup(vehicle_path, cert_path, args.policy)
         reference = build_reference(args.setpoint, args.trajectory, setup.certificate, args.governor)
         home = _parse_home(args.home)
+        declination, on_home = _declination(args, home)
         gcs_targets = _parse_targets(args.gcs_targets) if args.gcs else None
         signing = None
         if args.signing_key:
@@ -237,8 +268,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         link = Px4Link(args.sim, lockstep=not args.no_lockstep, home=home,
                        spin_s=default_spin_s(not args.no_lockstep, args.spin_us))
-    estimator = make_estimator(args.source, gravity_m_s2=setup.vehicle.gravity_m_s2,
-                               mag_declination_rad=math.radians(args.mag_declination_deg))
+    estimator = make_estimator(args.source, gravity_m_s2=setup.vehicle.gravity_m_s2, mag_declination_rad=declination)
     announce, commanded = link.send_statustext, None
     if args.gcs:
         from .gcs import GcsFace
@@ -253,7 +283,9 @@ def run(args: argparse.Namespace) -> int:
                        certificate=setup.certificate, log=log, log_raw=args.log_raw,
                        announce=announce, failsafe=supervisor)
     try:
-        summary = FlightService(link, loop, source=args.source).run(args.duration, wall_timeout_s=args.wall_timeout)
+        summary = FlightService(link, loop, source=args.source,
+                                on_home=on_home and (lambda h: on_home(h, estimator, announce))).run(
+            args.duration, wall_timeout_s=args.wall_timeout)
     except KeyboardInterrupt:
         summary = None
     finally:

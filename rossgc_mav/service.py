@@ -192,10 +192,13 @@ class FlightService:
     loop : ControlLoop.
     source : "sensors" or "state" (the latter requests HIL_STATE_QUATERNION at state_rate_hz).
     link_timeout_s : stop when nothing arrives for this long (wall clock) after the first message.
+    on_home : called once with the link's home (GeoOrigin) as soon as it is known (the first valid
+        fix, or at once when the link was given one), before the message that set it is measured.
     """
 
     def __init__(self, link: Px4Link, loop: ControlLoop, *, source: str = "sensors", state_rate_hz: float = 50.0,
-                 link_timeout_s: float = 5.0):
+                 link_timeout_s: float = 5.0, on_home: Callable | None = None):
+        self.on_home = on_home
         self.link, self.loop, self.source = link, loop, source
         self.state_rate_hz, self.link_timeout_s = state_rate_hz, link_timeout_s
         self.resent = 0
@@ -246,6 +249,9 @@ class FlightService:
                     link.resend_actuators()
                     self.resent += 1
                     continue
+                if self.on_home is not None and getattr(link.decoder, "home", None) is not None:
+                    self.on_home(link.decoder.home)
+                    self.on_home = None
                 loop.measure(r)
                 # lockstep: answer every sample (the simulator waits for it); real time: control
                 # only on the newest one, the older ones are past (they still fed the estimator)

@@ -223,12 +223,14 @@ class Px4Sim(ThreadedSim):
                  physics_rate_hz: float = 1000.0, sensor_rate_hz: float = 250.0, gps_rate_hz: float = 10.0,
                  motor_lag: bool = True, ground_z_m: float | None = 0.0, initial_state=None,
                  initial_thrusts_N=None, noise: SensorNoise = SensorNoise(), home: GeoOrigin = PX4_SITL_ORIGIN,
-                 heartbeat_timeout_s: float = 3.0, history_s: float = 600.0, spin_s: float = 0.0):
+                 heartbeat_timeout_s: float = 3.0, history_s: float = 600.0, spin_s: float = 0.0,
+                 earth_field_ned_gauss=None):
         plant_rng, sensor_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
         self.plant = Plant(vehicle, rate_hz=physics_rate_hz, alpha=alpha, alpha_model=alpha_model,
                            motor_lag=motor_lag, ground_z_m=ground_z_m, initial_state=initial_state,
                            initial_thrusts_N=initial_thrusts_N, rng=plant_rng)
-        self.sensors = SensorModel(vehicle.gravity_m_s2, noise=noise, home=home, rng=sensor_rng)
+        self.sensors = SensorModel(vehicle.gravity_m_s2, noise=noise, home=home, rng=sensor_rng,
+                                   earth_field_ned_gauss=earth_field_ned_gauss)  # None: WMM at home
         self.steps_per_sensor = max(1, round(physics_rate_hz / sensor_rate_hz))
         self.sensor_period_s = self.steps_per_sensor * self.plant.dt_s
         self.lockstep = lockstep

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rossgc_mav import frames
+from rossgc_mav import frames, geomag
 from rossgc_mav.geodetic import PX4_SITL_ORIGIN, GeoOrigin
 
 from .plant import TruthState
@@ -110,11 +110,13 @@ class SensorModel:
     """Noisy sensor readings of a TruthState. One seeded generator drives all noise."""
 
     def __init__(self, gravity_m_s2: float, *, noise: SensorNoise = SensorNoise(), home: GeoOrigin = PX4_SITL_ORIGIN,
-                 earth_field_ned_gauss=(0.21523, 0.00771, 0.42741), rng: np.random.Generator | None = None):
+                 earth_field_ned_gauss=None, rng: np.random.Generator | None = None):
         self.g = gravity_m_s2
         self.noise = noise
         self.home = home
-        self.earth_field_ned = np.asarray(earth_field_ned_gauss, dtype=float)  # Zurich by default
+        # default: the World Magnetic Model at home today, as the service assumes (rossgc_mav/geomag.py)
+        self.earth_field_ned = (geomag.earth_field_ned_gauss(home) if earth_field_ned_gauss is None
+                                else np.asarray(earth_field_ned_gauss, dtype=float))
         self._rng = rng if rng is not None else np.random.default_rng()
         n = noise
         self._imu_sigma = np.array([n.accel_m_s2] * 3 + [n.gyro_rad_s] * 3 + [n.mag_gauss] * 3 + [n.baro_hPa])

@@ -186,3 +186,15 @@ def test_filters_start_over_when_the_clock_is_reset(vehicle, model, source):
     assert est.counters.restarts == 1
     assert rows[-1][1].healthy and rows[-1][1].t_s < 2.0
     assert _errors(rows[-50:], 0.0)[0:3].max() < 0.1
+
+
+def test_unknown_declination_waits_for_it(vehicle, model):
+    ch = Chain(vehicle, model)
+    ekf = InsEkf(vehicle.gravity_m_s2, mag_declination_rad=None)
+    rows = ch.fly(ekf, 0.2)
+    assert not rows[-1][1].healthy and "declination" in rows[-1][1].reason and ekf.t_s is None
+    ekf.set_mag_declination(_declination(ch.sensors))
+    rows = ch.fly(ekf, 2.0)
+    assert rows[-1][1].healthy and _errors(rows, 1.5)[5] < 0.03
+    with pytest.raises(ValueError, match="already set"):
+        ekf.set_mag_declination(0.0)

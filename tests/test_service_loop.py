@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from rossgc_mav import cli
+from rossgc_mav import cli, geomag
 from rossgc_mav import reference as refmod
 from rossgc_mav.certificate import load_certificate
 from rossgc_mav.controller import Controller
@@ -23,7 +23,6 @@ from rossgc_mav.policy import load_policy
 from rossgc_mav.px4_link import Decoder, Px4Link
 from rossgc_mav.service import ControlLoop, FlightService
 from sim.px4_sim import Px4Sim
-from sim.sensors import SensorModel
 from tools.bench_loop import standin_certificate, standin_policy
 
 MAV = mavlink2.MAVLink(None)
@@ -155,9 +154,6 @@ def _sitl(vehicle, model, **kw):
     return sim
 
 
-_SITL_DECL_DEG = math.degrees(math.atan2(*SensorModel(9.81).earth_field_ned[1::-1]))  # rossgc sitl's field
-
-
 def _declination(sim):
     n, e, _ = sim.sensors.earth_field_ned
     return math.atan2(e, n)
@@ -285,7 +281,10 @@ def test_serve_flies_the_sitl_and_writes_the_log(vehicle, model, tmp_path, capsy
     finally:
         sim.stop()
     assert rc == 0
-    assert "stopped by duration" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "stopped by duration" in out
+    # no --mag-declination-deg: the World Magnetic Model at the first fix, as the SITL's field
+    assert f"mag declination {math.degrees(geomag.declination_rad(PX4_SITL_ORIGIN)):+.2f} deg (WMM2025)" in out
     logged = read_log(tmp_path / "run" / "x.mcap")
     assert len(logged["/control"]) == 251
     assert logged["/control"][-1][1]["mode"] == Mode.NN
@@ -306,7 +305,7 @@ def test_serve_and_sitl_as_processes_in_lockstep(vehicle, model, tmp_path, spin_
     try:
         serve = subprocess.run([sys.executable, "-m", "rossgc_mav.cli", "serve", "--sim", f"udpout:127.0.0.1:{port}",
                                 "--vehicle", vehicle.source, "--certificate", str(cert), "--policy", str(pol),
-                                "--log", str(tmp_path / "p.mcap"), "--mag-declination-deg", str(_SITL_DECL_DEG),
+                                "--log", str(tmp_path / "p.mcap"),  # declination: WMM on both sides
                                 "--duration", "3.0", "--wall-timeout", "120", "--spin-us", spin_us],
                                capture_output=True, text=True, timeout=180)
     finally:

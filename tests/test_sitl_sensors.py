@@ -7,7 +7,7 @@ from rossgc_mav.geodetic import PX4_SITL_ORIGIN
 from sim.plant import Plant
 from sim.sensors import FIELDS_UPDATED_ALL, SensorModel, SensorNoise, pressure_hPa_at
 
-FIELD_NED = np.array([0.21523, 0.00771, 0.42741])
+FIELD_NED = np.array([0.21523, 0.00771, 0.42741])  # jMAVSim's fixed field
 
 
 def _truth(vehicle, state, thrusts=None):
@@ -17,7 +17,14 @@ def _truth(vehicle, state, thrusts=None):
 
 @pytest.fixture
 def clean(vehicle):
-    return SensorModel(vehicle.gravity_m_s2, noise=SensorNoise.none())
+    return SensorModel(vehicle.gravity_m_s2, noise=SensorNoise.none(), earth_field_ned_gauss=FIELD_NED)
+
+
+def test_default_field_is_the_world_magnetic_model_at_home(vehicle):
+    from rossgc_mav import geomag
+
+    s = SensorModel(vehicle.gravity_m_s2, noise=SensorNoise.none())
+    np.testing.assert_allclose(s.earth_field_ned, geomag.earth_field_ned_gauss(PX4_SITL_ORIGIN))
 
 
 def test_level_rest_and_hover_read_minus_g_in_frd(vehicle, clean):

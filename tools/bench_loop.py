@@ -4,9 +4,10 @@
 
 1. compute   per control step: estimator (IMU propagation + GPS/baro/mag updates as they come) +
              reference + monitor + controller (with the NN), no sockets, on a recorded SITL
-             sensor stream: p50 / p99 [us] of wall time and of this thread's CPU time (the latter
-             is what the code costs; wall p99 on a loaded machine is mostly preemption).
-             Target p99 < 200 us.
+             sensor stream: p50 / p99 [us] of wall time and of this thread's CPU time, three passes.
+             Target p99 < 200 us. The 10 Hz GPS fix lands on 4 % of the steps, so p99 is a GPS step.
+   floor     the same control step on the same input repeated: the spread of identical work, i.e.
+             what this machine adds to any p99 (on a VM, preemption shows up in thread CPU time too).
 2. latency   UDP loopback, a peer process sends HIL_SENSOR, the service answers
              HIL_ACTUATOR_CONTROLS: send -> receive p50 / p99 [us], ping-pong (both sides busy-poll
              as in lockstep, rossgc_mav/polling.py).
@@ -152,6 +153,28 @@ def bench_compute(vehicle, cert, policy, seconds: float) -> dict:
     return {"p50_us": float(np.percentile(w, 50)), "p99_us": float(np.percentile(w, 99)),
             "cpu_p50_us": float(np.percentile(c, 50)), "cpu_p99_us": float(np.percentile(c, 99)),
             "steps": len(w), "mode": loop.monitor.mode}
+
+
+def bench_compute_repeat(vehicle, cert, policy, n: int = 2750) -> dict:
+    """The machine's noise floor for bench_compute: one and the same control step (no measurement
+    update) n times; its p99 / p50 spread is the machine's, not the code's."""
+    from rossgc_mav.service import ControlLoop
+
+    stream = _recorded_stream(vehicle, 2.0)
+    loop = ControlLoop(Controller(QuadModel.from_vehicle(vehicle), nominal_gain(vehicle), policy),
+                       _estimator(vehicle), refmod.setpoint([0, 0, 0]), certificate=cert)
+    for r in stream:
+        loop.measure(r)
+    t = stream[-1].data.t_s
+    cpu = []
+    gc.freeze()
+    for _ in range(n):
+        c0 = time.thread_time_ns()
+        loop.step(t)
+        cpu.append(time.thread_time_ns() - c0)
+    c = np.array(cpu) / 1e3
+    return {"cpu_p50_us": float(np.percentile(c, 50)), "cpu_p99_us": float(np.percentile(c, 99)),
+            "cpu_max_us": float(c.max()), "steps": n}
 
 
 class _StepTimer:
@@ -376,14 +399,17 @@ def main(argv=None) -> int:
     cert, policy = load_certificate(cert_path), load_policy(pol_path)
     print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; vehicle {args.vehicle}; "
           f"{'stand-in' if standin else 'shipped'} certificate and policy {policy.layer_sizes}")
-    rows = [("compute (estimator+reference+monitor+controller)", bench_compute(vehicle, cert, policy, 12.0)),
-            ("UDP loopback sensor->actuator", bench_latency(vehicle, cert, policy, 2000)),
-            ("lockstep vs built-in SITL", bench_sitl(args.vehicle, cert, policy, lockstep=True, sensor_rate_hz=250.0,
-                                                     seconds=args.lockstep_s)),
-            ("lockstep floor: pymavlink ping-pong, no work", bench_protocol_floor(5000)),
-            ("real time 500 Hz", bench_sitl(args.vehicle, cert, policy, lockstep=False, sensor_rate_hz=500.0,
-                                            seconds=args.realtime_s)),
-            ("timer floor: bare 2 ms select loop", bench_timer_floor(args.realtime_s))]
+    # three passes: the machine's own hiccups (preemption) land in a pass's tail; each pass is printed
+    rows = [(f"compute (estimator+reference+monitor+controller) pass {k + 1}",
+             bench_compute(vehicle, cert, policy, 12.0)) for k in range(3)]
+    rows += [("compute noise floor: one identical step repeated", bench_compute_repeat(vehicle, cert, policy)),
+             ("UDP loopback sensor->actuator", bench_latency(vehicle, cert, policy, 2000)),
+             ("lockstep vs built-in SITL", bench_sitl(args.vehicle, cert, policy, lockstep=True, sensor_rate_hz=250.0,
+                                                      seconds=args.lockstep_s)),
+             ("lockstep floor: pymavlink ping-pong, no work", bench_protocol_floor(5000)),
+             ("real time 500 Hz", bench_sitl(args.vehicle, cert, policy, lockstep=False, sensor_rate_hz=500.0,
+                                             seconds=args.realtime_s)),
+             ("timer floor: bare 2 ms select loop", bench_timer_floor(args.realtime_s))]
     for name, r in rows:
         print(f"{name:<50} " + ", ".join(f"{k}={v:.1f}" if isinstance(v, float) else f"{k}={v}" for k, v in r.items()))
     return 0
