@@ -213,6 +213,8 @@ class Px4Sim(ThreadedSim):
     ``start_thread()`` / ``stop()``; read ``truth`` (latest TruthState), ``truth_log()``,
     ``truth_at(t)`` and ``stats()`` from any thread; ``error`` holds what ended a crashed thread.
     Drive it from one thread at a time (either the started thread or your own calls).
+    ``spin_s`` > 0 busy-polls (rossgc_mav/polling.py): only when the autopilot is another process.
+    ``earth_field_ned_gauss`` None: the World Magnetic Model at ``home`` (rossgc_mav/geomag.py).
     """
 
     THREAD_NAME = "px4-sim"
