@@ -4,6 +4,7 @@ built-in SITL over loopback UDP, through the GCS face and the commander."""
 from __future__ import annotations
 
 import asyncio
+import math
 import socket
 import threading
 
@@ -42,7 +43,8 @@ def flying_service():
     sim = Px4Sim(setup.vehicle, ("127.0.0.1", sim_port), lockstep=True, seed=0)
     sim.start_thread()
     link = Px4Link(f"udpout:127.0.0.1:{sim_port}", lockstep=True)
-    est = make_estimator("sensors", gravity_m_s2=setup.vehicle.gravity_m_s2)
+    n, e, _ = sim.sensors.earth_field_ned
+    est = make_estimator("sensors", gravity_m_s2=setup.vehicle.gravity_m_s2, mag_declination_rad=math.atan2(e, n))
     face = GcsFace(targets=(("127.0.0.1", api_port),))
     ref = CommandedReference(face, link, certificate_ok=True)
     loop = ControlLoop(Controller(setup.model, setup.K, setup.policy), est, ref, certificate=setup.certificate,
