@@ -157,7 +157,7 @@ def trajectory(traj: Trajectory, lookahead_s: float, yaw_rad: float = 0.0,
                governor: Governor | None = None) -> PathReference:
     """Along ``traj``, targeting its position lookahead_s [s] ahead (one control period: paper §V-B)."""
     t0, T = float(traj.times_s[0]), traj.duration_s
-    return PathReference(lambda lam: traj.sample(t0 + lam + lookahead_s)[0], lam_end=T, rate=1.0,
+    return PathReference(lambda lam: traj.derivative(t0 + lam + lookahead_s, 0), lam_end=T, rate=1.0,
                          yaw_rad=yaw_rad, governor=governor)
 
 

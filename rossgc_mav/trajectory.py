@@ -30,11 +30,14 @@ TABLE6_WAYPOINTS_M = np.array([[0.0, 0.0, 0.0], [3.0, 3.0, 0.0], [6.0, 0.0, 0.0]
 TABLE6_TIMES_S = np.array([0.0, 5.0, 9.0, 13.0, 18.0])
 
 
+# _FALLING[d, k] = k! / (k - d)! for k >= d, else 0: the d-th derivative's factor on t^(k - d)
+_FALLING = np.array([[factorial(k) / factorial(k - d) if k >= d else 0.0 for k in range(_NC)] for d in range(_NC)])
+
+
 def _basis(tau: float, d: int) -> np.ndarray:
     """(8,) row: d-th derivative of [1, t, ..., t^7] at t = tau."""
     row = np.zeros(_NC)
-    for k in range(d, _NC):
-        row[k] = factorial(k) / factorial(k - d) * tau ** (k - d)
+    row[d:] = _FALLING[d, d:] * float(tau) ** np.arange(_NC - d)
     return row
 
 
@@ -63,8 +66,8 @@ class Trajectory:
 
     def derivative(self, t_s: float, d: int) -> np.ndarray:
         """(3,) d-th time derivative of the position [m/s^d] at t_s (clamped to the ends)."""
-        t = float(np.clip(t_s, self.times_s[0], self.times_s[-1]))
-        j = int(np.clip(np.searchsorted(self.times_s, t, side="right") - 1, 0, len(self.coeffs) - 1))
+        t = min(max(float(t_s), float(self.times_s[0])), float(self.times_s[-1]))  # per control step: no np.clip
+        j = min(max(int(np.searchsorted(self.times_s, t, side="right")) - 1, 0), len(self.coeffs) - 1)
         return self.coeffs[j] @ _basis(t - self.times_s[j], d)
 
     def sample(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
