@@ -120,6 +120,28 @@ def test_realtime_sensor_and_gps_rates(make_sim):
     assert len(times["HIL_GPS"]) >= 2 and set(np.diff(times["HIL_GPS"])) == {100_000}  # 10 Hz
 
 
+def test_realtime_counts_the_periods_it_fell_behind(make_sim):
+    import time
+
+    sim, ap = make_sim(lockstep=False)
+    ap.heartbeat()
+    ap.recv("HIL_SENSOR")
+    advance = sim.plant.advance
+    calls = []
+
+    def slow(n):  # one physics hiccup of 30 ms (about seven 4 ms periods)
+        calls.append(n)
+        if len(calls) == 10:
+            time.sleep(0.03)
+        advance(n)
+
+    sim.plant.advance = slow
+    while len(calls) < 40:
+        ap.heartbeat()
+        ap.recv("HIL_SENSOR")
+    assert sim.stats().late_periods >= 1
+
+
 def test_lockstep_advances_one_sensor_period_per_actuator_message(make_sim):
     sim, ap = make_sim()
     ap.heartbeat()

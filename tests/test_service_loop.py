@@ -196,6 +196,30 @@ def test_service_holds_hover_in_lockstep_and_logs_every_step(vehicle, model, tmp
     assert any(m["text"] == "dropping malformed datagram" for _, m in logged["/event"])
 
 
+def test_a_slow_step_is_counted_late(vehicle, model):
+    """ServiceSummary.late_steps / step_max_us: a step longer than the sensor period is counted."""
+    import time
+
+    class Slow(refmod.PathReference):
+        n = 0
+
+        def sample_for(self, t_s, est):
+            Slow.n += 1
+            if Slow.n == 50:
+                time.sleep(0.02)  # five sensor periods
+            return super().sample_for(t_s, est)
+
+    sim = _sitl(vehicle, model)
+    link, loop, svc = _service(vehicle, model, sim, Slow(lambda lam: np.zeros(3), 0.0, 1.0))
+    try:
+        summary = svc.run(1.0, wall_timeout_s=60)
+    finally:
+        sim.stop()
+        link.close()
+    assert summary.steps == 251 and summary.late_steps >= 1 and summary.step_max_us >= 20_000
+    assert 0 < summary.stepping_wall_s <= summary.wall_time_s
+
+
 def test_governed_step_keeps_the_nn_engaged(vehicle, model, tmp_path):
     cert_path = make_certificate(vehicle, model, tmp_path / "cert.json")
     cert = load_certificate(cert_path)
