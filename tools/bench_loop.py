@@ -1,6 +1,7 @@
 """Benchmark of the flight-control loop (issue 4 §8). Prints one table; no assertions.
 
     python tools/bench_loop.py [--quick] [--realtime-s 60] [--certificate C --policy P]
+                               [--spin-us US] [--realtime-spin-us US]
 
 1. compute   per control step: estimator (IMU propagation + GPS/baro/mag updates as they come) +
              reference + monitor + controller (with the NN), no sockets, on a recorded SITL
@@ -256,13 +257,14 @@ def bench_latency(vehicle, cert, policy, n: int) -> dict:
 
 
 # --- 3./4. against the built-in SITL ----------------------------------------------------------------
-def _sim_process(vehicle_path: str, port_q, lockstep: bool, sensor_rate_hz: float, seconds: float, stats_q) -> None:
+def _sim_process(vehicle_path: str, port_q, lockstep: bool, sensor_rate_hz: float, seconds: float, stats_q,
+                 spin_s: float) -> None:
     from sim.px4_sim import Px4Sim
 
     v = load_vehicle(vehicle_path)
     sim = Px4Sim(v, ("127.0.0.1", 0), lockstep=lockstep, seed=0, ground_z_m=None,
                  initial_thrusts_N=QuadModel.from_vehicle(v).hover_thrust, sensor_rate_hz=sensor_rate_hz,
-                 physics_rate_hz=max(1000.0, 2 * sensor_rate_hz), spin_s=default_spin_s(lockstep))
+                 physics_rate_hz=max(1000.0, 2 * sensor_rate_hz), spin_s=spin_s)
     port_q.put(sim.address[1])
     # lockstep: one period past the service's last answer; real time: a little longer than the service
     stats = sim.run(seconds + (1.5 / sensor_rate_hz if lockstep else 0.5), wall_timeout_s=seconds * 3 + 60)
@@ -270,19 +272,20 @@ def _sim_process(vehicle_path: str, port_q, lockstep: bool, sensor_rate_hz: floa
     sim.close()
 
 
-def bench_sitl(vehicle_path: str, cert, policy, *, lockstep: bool, sensor_rate_hz: float, seconds: float) -> dict:
+def bench_sitl(vehicle_path: str, cert, policy, *, lockstep: bool, sensor_rate_hz: float, seconds: float,
+               sim_spin_s: float, service_spin_s: float) -> dict:
     from rossgc_mav.px4_link import Px4Link
     from rossgc_mav.service import ControlLoop, FlightService
 
     vehicle = load_vehicle(vehicle_path)
     ctx = mp.get_context("fork")
     port_q, stats_q = ctx.Queue(), ctx.Queue()
-    proc = ctx.Process(target=_sim_process, args=(vehicle_path, port_q, lockstep, sensor_rate_hz, seconds, stats_q),
-                       daemon=True)
+    proc = ctx.Process(target=_sim_process, daemon=True,
+                       args=(vehicle_path, port_q, lockstep, sensor_rate_hz, seconds, stats_q, sim_spin_s))
     proc.start()
     port = port_q.get(timeout=30)
     model = QuadModel.from_vehicle(vehicle)
-    link = Px4Link(f"udpout:127.0.0.1:{port}", lockstep=lockstep, spin_s=default_spin_s(lockstep))
+    link = Px4Link(f"udpout:127.0.0.1:{port}", lockstep=lockstep, spin_s=service_spin_s)
     loop = ControlLoop(Controller(model, nominal_gain(vehicle), policy),
                        _estimator(vehicle), refmod.setpoint([0, 0, 0]),
                        certificate=cert)
@@ -377,6 +380,10 @@ def main(argv=None) -> int:
     p.add_argument("--realtime-s", type=float, default=60.0, help="length of the real-time run [s]")
     p.add_argument("--lockstep-s", type=float, default=60.0, help="simulated seconds of the lockstep run")
     p.add_argument("--quick", action="store_true", help="short runs (5 s lockstep, 5 s real time)")
+    p.add_argument("--spin-us", type=float, default=None,
+                   help="lockstep run: busy-poll window of both processes (default: rossgc's, 2000 on 2+ CPUs)")
+    p.add_argument("--realtime-spin-us", type=float, default=0.0,
+                   help="real-time run: the service's busy-poll window (default 0, as rossgc serve --no-lockstep)")
     args = p.parse_args(argv)
     if args.quick:
         args.realtime_s = min(args.realtime_s, 5.0)
@@ -405,10 +412,12 @@ def main(argv=None) -> int:
     rows += [("compute noise floor: one identical step repeated", bench_compute_repeat(vehicle, cert, policy)),
              ("UDP loopback sensor->actuator", bench_latency(vehicle, cert, policy, 2000)),
              ("lockstep vs built-in SITL", bench_sitl(args.vehicle, cert, policy, lockstep=True, sensor_rate_hz=250.0,
-                                                      seconds=args.lockstep_s)),
+                                                      seconds=args.lockstep_s, sim_spin_s=default_spin_s(True, args.spin_us),
+                                                      service_spin_s=default_spin_s(True, args.spin_us))),
              ("lockstep floor: pymavlink ping-pong, no work", bench_protocol_floor(5000)),
              ("real time 500 Hz", bench_sitl(args.vehicle, cert, policy, lockstep=False, sensor_rate_hz=500.0,
-                                             seconds=args.realtime_s)),
+                                             seconds=args.realtime_s, sim_spin_s=0.0,
+                                             service_spin_s=args.realtime_spin_us * 1e-6)),
              ("timer floor: bare 2 ms select loop", bench_timer_floor(args.realtime_s))]
     for name, r in rows:
         print(f"{name:<50} " + ", ".join(f"{k}={v:.1f}" if isinstance(v, float) else f"{k}={v}" for k, v in r.items()))
