@@ -5,8 +5,10 @@
 
 1. compute   per control step: estimator (IMU propagation + GPS/baro/mag updates as they come) +
              reference + monitor + controller (with the NN), no sockets, on a recorded SITL
-             sensor stream: p50 / p99 [us] of wall time and of this thread's CPU time, three passes.
-             Target p99 < 200 us. The 10 Hz GPS fix lands on 4 % of the steps, so p99 is a GPS step.
+             sensor stream: p50 / p99 [us] of wall time and of this thread's CPU time, five passes,
+             and p50 / p99 of each step's least CPU time over the passes (identical work: the
+             machine's stalls removed). Target p99 < 200 us. The 10 Hz GPS fix lands on 4 % of the
+             steps, so p99 is a GPS step.
    floor     the same control step on the same input repeated: the spread of identical work, i.e.
              what this machine adds to any p99 (on a VM, preemption shows up in thread CPU time too).
 2. latency   UDP loopback, a peer process sends HIL_SENSOR, the service answers
@@ -131,10 +133,11 @@ def _recorded_stream(vehicle, seconds: float):
     return out
 
 
-def bench_compute(vehicle, cert, policy, seconds: float) -> dict:
+def _compute_pass(vehicle, cert, policy, stream) -> tuple[np.ndarray, np.ndarray, str]:
+    """(wall [us], thread CPU [us] per control step after the first second, final mode) of one
+    fresh ControlLoop over the recorded stream."""
     from rossgc_mav.service import ControlLoop
 
-    stream = _recorded_stream(vehicle, seconds)
     model = QuadModel.from_vehicle(vehicle)
     loop = ControlLoop(Controller(model, nominal_gain(vehicle), policy),
                        _estimator(vehicle), refmod.setpoint([0, 0, 0]),
@@ -150,10 +153,27 @@ def bench_compute(vehicle, cert, policy, seconds: float) -> dict:
         # a GPS update is charged to the next control step
         wall.stop(close=r.kind == "imu")
         cpu.stop(close=r.kind == "imu")
-    w, c = wall.us()[250:], cpu.us()[250:]  # after the first second (initialisation)
-    return {"p50_us": float(np.percentile(w, 50)), "p99_us": float(np.percentile(w, 99)),
-            "cpu_p50_us": float(np.percentile(c, 50)), "cpu_p99_us": float(np.percentile(c, 99)),
-            "steps": len(w), "mode": loop.monitor.mode}
+    return wall.us()[250:], cpu.us()[250:], loop.monitor.mode  # after the first second (initialisation)
+
+
+def bench_compute(vehicle, cert, policy, seconds: float, passes: int = 3) -> list[tuple[str, dict]]:
+    """One row per pass over the same recorded stream, and a row of each step's least CPU time
+    over the passes: the passes do identical work step by step (the loop is deterministic), so
+    the minimum strips the machine's stalls and leaves what the code costs."""
+    stream = _recorded_stream(vehicle, seconds)
+    rows, cpus = [], []
+    for k in range(passes):
+        w, c, mode = _compute_pass(vehicle, cert, policy, stream)
+        cpus.append(c)
+        rows.append((f"compute (estimator+reference+monitor+controller) pass {k + 1}",
+                     {"p50_us": float(np.percentile(w, 50)), "p99_us": float(np.percentile(w, 99)),
+                      "cpu_p50_us": float(np.percentile(c, 50)), "cpu_p99_us": float(np.percentile(c, 99)),
+                      "steps": len(w), "mode": mode}))
+    least = np.min(cpus, axis=0)
+    rows.append((f"compute, each step's least CPU over {passes} passes",
+                 {"cpu_p50_us": float(np.percentile(least, 50)), "cpu_p99_us": float(np.percentile(least, 99)),
+                  "cpu_max_us": float(least.max()), "steps": len(least)}))
+    return rows
 
 
 def bench_compute_repeat(vehicle, cert, policy, n: int = 2750) -> dict:
@@ -406,9 +426,8 @@ def main(argv=None) -> int:
     cert, policy = load_certificate(cert_path), load_policy(pol_path)
     print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; vehicle {args.vehicle}; "
           f"{'stand-in' if standin else 'shipped'} certificate and policy {policy.layer_sizes}")
-    # three passes: the machine's own hiccups (preemption) land in a pass's tail; each pass is printed
-    rows = [(f"compute (estimator+reference+monitor+controller) pass {k + 1}",
-             bench_compute(vehicle, cert, policy, 12.0)) for k in range(3)]
+    # five passes: the machine's own stalls land in a pass's tail; each pass is printed, then the least
+    rows = bench_compute(vehicle, cert, policy, 12.0, passes=5)
     rows += [("compute noise floor: one identical step repeated", bench_compute_repeat(vehicle, cert, policy)),
              ("UDP loopback sensor->actuator", bench_latency(vehicle, cert, policy, 2000)),
              ("lockstep vs built-in SITL", bench_sitl(args.vehicle, cert, policy, lockstep=True, sensor_rate_hz=250.0,
