@@ -20,7 +20,8 @@ def default_spin_s(lockstep: bool, spin_us: float | None = None) -> float:
     where this process may use two or more CPUs (none on one CPU: the peer needs it)."""
     if spin_us is not None:
         return max(0.0, spin_us * 1e-6)
-    return 2e-3 if lockstep and len(os.sched_getaffinity(0)) >= 2 else 0.0
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)  # macOS
+    return 2e-3 if lockstep and cpus >= 2 else 0.0
 
 
 def wait_readable(socks: list, timeout_s: float, spin_s: float = 0.0) -> list:
