@@ -78,10 +78,13 @@ def run(args: argparse.Namespace) -> int:
     print(f"rossgc sitl: {vehicle.name} on {transport} {sim.address[0]}:{sim.address[1]}, {mode}, "
           f"physics {1.0 / sim.plant.dt_s:.0f} Hz, sensors {1.0 / sim.sensor_period_s:.0f} Hz, alpha {args.alpha.mode}")
     thread = sim.start_thread(args.duration)
+    last = (time.monotonic(), sim.truth.time_s)
     try:
         while thread.is_alive():
             thread.join(1.0)
-            print(_status_line(sim), flush=True)
+            now = (time.monotonic(), sim.truth.time_s)
+            print(_status_line(sim, (now[1] - last[1]) / max(now[0] - last[0], 1e-9)), flush=True)
+            last = now
     except KeyboardInterrupt:
         pass
     finally:
@@ -92,10 +95,11 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _status_line(sim: Px4Sim) -> str:
+def _status_line(sim: Px4Sim, speed_x: float) -> str:
+    """One line of state; speed_x = simulated / wall seconds since the last line."""
     st, s = sim.stats(), sim.truth.state
     peer = f"{st.peer[0]}:{st.peer[1]} sys {st.peer_sysid}" if st.peer else "waiting for heartbeat"
-    return (f"t={st.time_s:8.2f}s  {peer}  {'ARMED' if st.armed else 'disarmed'}  "
+    return (f"t={st.time_s:8.2f}s ({speed_x:5.1f}x)  {peer}  {'ARMED' if st.armed else 'disarmed'}  "
             f"pos NWU=({s[0]:+.2f},{s[1]:+.2f},{s[2]:+.2f}) m  thrust={sim.truth.thrusts_N.sum():5.2f} N  "
             f"sensor={st.sensor_sent} act={st.actuator_received} bad={st.malformed}  [{time.strftime('%H:%M:%S')}]")
 

@@ -1,4 +1,5 @@
 """``rossgc sitl`` as a process, flown by a pymavlink lockstep peer."""
+import re
 import socket
 import subprocess
 import sys
@@ -58,6 +59,7 @@ def test_lockstep_run_for_a_duration_with_status_lines(transport):
     assert times[:3] == [0, 4000, 8000] and max(times) >= 996_000
     status = [ln for ln in out.splitlines() if ln.startswith("t=")]
     assert status and "ARMED" in status[-1] and "sys 1" in status[-1]
+    assert re.search(r"^t=\s*[\d.]+s \(\s*[\d.]+x\)", status[-1])  # simulated / wall seconds
     assert f"{transport} 127.0.0.1:{port}, lockstep" in out
 
 
