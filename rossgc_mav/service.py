@@ -95,6 +95,14 @@ class ControlLoop:
 
     # --- one step ----------------------------------------------------------------------------
     def step(self, t_s: float) -> StepRecord:
+        """One control step: :meth:`decide`, then :meth:`record`."""
+        rec = self.decide(t_s)
+        self.record(rec)
+        return rec
+
+    def decide(self, t_s: float) -> StepRecord:
+        """Everything that the actuator command depends on (events included); FlightService sends
+        the command before :meth:`record` writes the flight log, which is off the critical path."""
         est = self.estimator.estimate(t_s)
         fs = None if self.failsafe is None else self.failsafe.step(t_s, est, self.event)
         if fs is not None and fs.reference is not None:
@@ -117,12 +125,14 @@ class ControlLoop:
         if decision.event:
             self.event(t_s, decision.event, decision.severity)
         truth = None if self.truth is None else np.asarray(self.truth(), dtype=float)
-        rec = StepRecord(t_s, est, ref, V, decision, out, truth)
+        return StepRecord(t_s, est, ref, V, decision, out, truth)
+
+    def record(self, rec: StepRecord) -> None:
+        """Flight log (/estimate, /reference, /control, /truth) and history of a decided step."""
         if self.log is not None:
             self._log_step(rec)
         if self.history is not None:
             self.history.append(rec)
-        return rec
 
     def event(self, t_s: float, text: str, severity: int = SEVERITY_INFO) -> None:
         """Record an event: flight log /event, the event list, and the announcer (STATUSTEXT)."""
@@ -265,9 +275,10 @@ class FlightService:
                                   f"{'policy' if loop.controller.has_policy else 'PD only'}")
                 t_last = t
                 c0 = time.perf_counter_ns()
-                rec = loop.step(t)
+                rec = loop.decide(t)
                 link.send_actuators(t, rec.control.controls)
                 step_ns.append(time.perf_counter_ns() - c0)
+                loop.record(rec)  # the simulator is already stepping
                 step_t.append(t)
                 wall_last = time.monotonic()
                 if self.source == "state" and (state_requested_at is None or (
