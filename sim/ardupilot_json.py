@@ -121,9 +121,7 @@ class ArduPilotJsonSim(ThreadedSim):
     def truth_log(self) -> TruthLog:
         """Truth at about log_rate_hz since the last reset (the last history_s seconds)."""
         with self._lock:
-            rows = list(self._log)
-        return TruthLog(time_s=np.array([r.time_s for r in rows]), state=np.array([r.state for r in rows]),
-                        thrusts_N=np.array([r.thrusts_N for r in rows]), alpha=np.array([r.alpha for r in rows]))
+            return TruthLog.of(list(self._log))
 
     def stats(self) -> JsonSimStats:
         with self._lock:

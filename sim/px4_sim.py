@@ -84,6 +84,12 @@ class TruthLog:
     thrusts_N: np.ndarray  # (N, 4)
     alpha: np.ndarray  # (N, 4)
 
+    @classmethod
+    def of(cls, rows) -> "TruthLog":
+        """Stacked from TruthState rows."""
+        return cls(time_s=np.array([r.time_s for r in rows]), state=np.array([r.state for r in rows]),
+                   thrusts_N=np.array([r.thrusts_N for r in rows]), alpha=np.array([r.alpha for r in rows]))
+
 
 def _parser() -> mavlink2.MAVLink:
     p = mavlink2.MAVLink(None)
@@ -280,9 +286,7 @@ class Px4Sim(ThreadedSim):
 
     def truth_log(self) -> TruthLog:
         with self._lock:
-            rows = list(self._log)
-        return TruthLog(time_s=np.array([r.time_s for r in rows]), state=np.array([r.state for r in rows]),
-                        thrusts_N=np.array([r.thrusts_N for r in rows]), alpha=np.array([r.alpha for r in rows]))
+            return TruthLog.of(list(self._log))
 
     def truth_at(self, time_s: float) -> TruthState:
         """Logged truth nearest to simulated time_s (within the kept history)."""

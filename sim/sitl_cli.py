@@ -77,20 +77,26 @@ def run(args: argparse.Namespace) -> int:
     mode = "realtime" if args.realtime else "lockstep"
     print(f"rossgc sitl: {vehicle.name} on {transport} {sim.address[0]}:{sim.address[1]}, {mode}, "
           f"physics {1.0 / sim.plant.dt_s:.0f} Hz, sensors {1.0 / sim.sensor_period_s:.0f} Hz, alpha {args.alpha.mode}")
-    thread = sim.start_thread(args.duration)
+    return _run_with_status(sim, args.duration, _status_line, "simulator")
+
+
+def _run_with_status(sim, duration_s: float | None, status_line, what: str) -> int:
+    """Run sim in its thread, print status_line(sim, speed_x) every second until it ends or
+    Ctrl-C; 1 if the thread died (its error printed), else 0."""
+    thread = sim.start_thread(duration_s)
     last = (time.monotonic(), sim.truth.time_s)
     try:
         while thread.is_alive():
             thread.join(1.0)
             now = (time.monotonic(), sim.truth.time_s)
-            print(_status_line(sim, (now[1] - last[1]) / max(now[0] - last[0], 1e-9)), flush=True)
+            print(status_line(sim, (now[1] - last[1]) / max(now[0] - last[0], 1e-9)), flush=True)
             last = now
     except KeyboardInterrupt:
         pass
     finally:
         sim.close()
     if sim.error is not None:
-        print(f"rossgc sitl: simulator stopped: {sim.error!r}")
+        print(f"rossgc sitl: {what} stopped: {sim.error!r}")
         return 1
     return 0
 
@@ -121,24 +127,12 @@ def _run_ardupilot_json(args: argparse.Namespace) -> int:
         return 2
     print(f"rossgc sitl: {vehicle.name} as ArduPilot JSON backend on udp {sim.address[0]}:{sim.address[1]}, "
           f"lockstep, physics >= {args.physics_rate:.0f} Hz, alpha {args.alpha.mode}", flush=True)
-    thread = sim.start_thread(args.duration)
-    try:
-        while thread.is_alive():
-            thread.join(1.0)
-            print(_json_status_line(sim), flush=True)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        sim.close()
-    if sim.error is not None:
-        print(f"rossgc sitl: backend stopped: {sim.error!r}")
-        return 1
-    return 0
+    return _run_with_status(sim, args.duration, _json_status_line, "backend")
 
 
-def _json_status_line(sim: ArduPilotJsonSim) -> str:
+def _json_status_line(sim: ArduPilotJsonSim, speed_x: float) -> str:
     st, s = sim.stats(), sim.truth.state
     peer = f"{st.peer[0]}:{st.peer[1]} at {st.frame_rate_hz} Hz" if st.peer else "waiting for servo packets"
-    return (f"t={st.time_s:8.2f}s  {peer}  pos NWU=({s[0]:+.2f},{s[1]:+.2f},{s[2]:+.2f}) m  "
+    return (f"t={st.time_s:8.2f}s ({speed_x:5.1f}x)  {peer}  pos NWU=({s[0]:+.2f},{s[1]:+.2f},{s[2]:+.2f}) m  "
             f"thrust={sim.truth.thrusts_N.sum():5.2f} N  frames={st.frames} resends={st.resends} "
             f"resets={st.resets} bad={st.malformed}  [{time.strftime('%H:%M:%S')}]")
