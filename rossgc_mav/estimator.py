@@ -39,7 +39,7 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 from numba import njit
 
-from .frames import quat_from_euler, wrap_pi
+from .frames import dcm_from_quat, dcm_into, quat_from_euler, wrap_pi
 from .vehicle import N_STATE
 
 __all__ = ["Estimate", "EkfNoise", "GpsMeasurement", "HealthLimits", "ImuMeasurement", "InsEkf",
@@ -128,29 +128,25 @@ def make_estimator(source: str, *, gravity_m_s2: float, mag_declination_rad: flo
     raise ValueError(f"estimator source must be 'sensors' or 'state', found {source!r}")
 
 
-# --- quaternion helpers ([w, x, y, z], body -> world; plain floats: these run every IMU sample) ----
-def _dcm(q) -> np.ndarray:
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-
-
-def _qmul(a, b) -> tuple[float, float, float, float]:
+# --- quaternion helpers ([w, x, y, z] tuples, body -> world; compiled, also called from Python) ----
+@njit(cache=True)
+def _qmul(a, b):
     aw, ax, ay, az = a
     bw, bx, by, bz = b
     return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
             aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
 
 
-def _qexp(vx: float, vy: float, vz: float) -> tuple[float, float, float, float]:
+@njit(cache=True)
+def _qexp(vx, vy, vz):
     """Quaternion of the rotation vector (vx, vy, vz) [rad]."""
     a = math.sqrt(vx * vx + vy * vy + vz * vz)
     s = 0.5 if a < 1e-12 else math.sin(0.5 * a) / a
     return (math.cos(0.5 * a), s * vx, s * vy, s * vz)
 
 
-def _qnormalise(q) -> tuple[float, float, float, float]:
+@njit(cache=True)
+def _qnormalise(q):
     n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
@@ -172,39 +168,19 @@ def _left_mul(A, B):
 
 
 @njit(cache=True)
-def _dcm_into(q, R):
-    """R (3, 3) <- rotation matrix of the unit quaternion q = (w, x, y, z), body -> world."""
-    w, x, y, z = q
-    R[0, 0], R[0, 1], R[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
-    R[1, 0], R[1, 1], R[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
-    R[2, 0], R[2, 1], R[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
-
-
-@njit(cache=True)
-def _qmul_exp(q, vx, vy, vz):
-    """q * exp(v / 2): q rotated by the body rotation vector (vx, vy, vz) [rad], not normalised."""
-    w, x, y, z = q
-    a = math.sqrt(vx * vx + vy * vy + vz * vz)
-    s = 0.5 if a < 1e-12 else math.sin(0.5 * a) / a
-    bw, bx, by, bz = math.cos(0.5 * a), s * vx, s * vy, s * vz
-    return (w * bw - x * bx - y * by - z * bz, w * bx + x * bw + y * bz - z * by,
-            w * by - x * bz + y * bw + z * bx, w * bz + x * by - y * bx + z * bw)
-
-
-@njit(cache=True)
 def _ins_propagate(p, v, q, bg, ba, P, gyro, f_b, dt, g, Qdiag):
     """One IMU step of InsEkf: strapdown p, v, q (tuple [w x y z]) with body rate gyro - bg and
     specific force f_b - ba (FLU) over dt [s], and the error covariance P <- F P F^T + diag(Qdiag)
     for the 16 error states of the module docstring. Returns (p, v, q, world acceleration, P)."""
     R = np.empty((3, 3))
-    _dcm_into(q, R)
+    dcm_into(q, R)
     Rf, acc, p2, v2 = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     for i in range(3):
         Rf[i] = R[i, 0] * (f_b[0] - ba[0]) + R[i, 1] * (f_b[1] - ba[1]) + R[i, 2] * (f_b[2] - ba[2])
         acc[i] = Rf[i] - (g if i == 2 else 0.0)
         p2[i] = p[i] + v[i] * dt + 0.5 * dt * dt * acc[i]
         v2[i] = v[i] + acc[i] * dt
-    qw, qx, qy, qz = _qmul_exp(q, (gyro[0] - bg[0]) * dt, (gyro[1] - bg[1]) * dt, (gyro[2] - bg[2]) * dt)
+    qw, qx, qy, qz = _qmul(q, _qexp((gyro[0] - bg[0]) * dt, (gyro[1] - bg[1]) * dt, (gyro[2] - bg[2]) * dt))
     n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     F = np.zeros((16, 16))
     for i in range(16):
@@ -235,13 +211,13 @@ def _ins_output(p, v, q, gyro, bg, acc, lead, P, gyro_var):
         state[i] = p[i] + v[i] * lead + 0.5 * acc[i] * lead * lead
         state[6 + i] = v[i] + acc[i] * lead
         state[9 + i] = gyro[i] - bg[i]
-    q = _qmul_exp(q, state[9] * lead, state[10] * lead, state[11] * lead)
+    q = _qmul(q, _qexp(state[9] * lead, state[10] * lead, state[11] * lead))
     w, x, y, z = q
     phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
     state[3], state[4], state[5] = phi, theta, math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     R = np.empty((3, 3))
-    _dcm_into(q, R)
+    dcm_into(q, R)
     sf, cf, ct, tt = math.sin(phi), math.cos(phi), math.cos(theta), math.tan(theta)
     Wm = np.empty((3, 3))  # euler_dot = Wm body rate
     Wm[0, 0], Wm[0, 1], Wm[0, 2] = 1.0, sf * tt, cf * tt
@@ -480,7 +456,7 @@ class InsEkf:
         theta = math.atan2(-f[0], math.hypot(f[1], f[2]))
         psi = 0.0
         if m.mag_gauss is not None:
-            mh = _dcm(quat_from_euler(phi, theta, 0.0)) @ np.asarray(m.mag_gauss, dtype=float)
+            mh = dcm_from_quat(quat_from_euler(phi, theta, 0.0)) @ np.asarray(m.mag_gauss, dtype=float)
             psi = float(wrap_pi(self.mag_ref_heading - math.atan2(mh[1], mh[0])))
         self.q = tuple(quat_from_euler(phi, theta, psi).tolist())
         self.t_s = m.t_s
@@ -516,7 +492,7 @@ class InsEkf:
             self._gps_fused = True
 
     def _mag_residual(self, mag_b: np.ndarray) -> float | None:
-        mw = _dcm(self.q) @ np.asarray(mag_b, dtype=float)
+        mw = dcm_from_quat(self.q) @ np.asarray(mag_b, dtype=float)
         if math.hypot(mw[0], mw[1]) < 1e-6:
             return None
         return float(wrap_pi(self.mag_ref_heading - math.atan2(mw[1], mw[0])))

@@ -13,9 +13,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 __all__ = [
-    "FLIP", "state_from_ned", "state_to_ned", "euler_from_quat", "quat_from_euler", "wrap_pi",
+    "FLIP", "dcm_from_quat", "dcm_into", "state_from_ned", "state_to_ned", "euler_from_quat", "quat_from_euler",
+    "wrap_pi",
 ]
 
 FLIP = np.array([1.0, -1.0, -1.0])  # NWU <-> NED and FLU <-> FRD, component-wise
@@ -50,6 +52,23 @@ def quat_from_euler(roll, pitch, yaw) -> np.ndarray:
     cy, sy = cos(yaw / 2), sin(yaw / 2)
     return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
                      cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+
+
+@njit(cache=True)
+def dcm_into(q, R):
+    """R (3, 3) <- rotation matrix of the unit quaternion q = [w, x, y, z] (tuple or array),
+    body -> world. Compiled: the INS kernels call it every IMU sample."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    R[0, 0], R[0, 1], R[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    R[1, 0], R[1, 1], R[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    R[2, 0], R[2, 1], R[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+
+
+def dcm_from_quat(q) -> np.ndarray:
+    """(3, 3) rotation matrix of a unit [w, x, y, z] quaternion, body -> world."""
+    R = np.empty((3, 3))
+    dcm_into(q if isinstance(q, tuple) else np.ascontiguousarray(q, dtype=float), R)
+    return R
 
 
 def euler_from_quat(q) -> np.ndarray:

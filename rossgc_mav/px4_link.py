@@ -27,7 +27,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from .estimator import GpsMeasurement, ImuMeasurement, StateMeasurement
-from .frames import FLIP, euler_from_quat
+from .frames import FLIP, dcm_from_quat, euler_from_quat
 from .geodetic import GeoOrigin
 from .polling import wait_readable
 
@@ -220,11 +220,7 @@ class Decoder:
         q = np.asarray(m.q, dtype=float)
         if not (np.all(np.isfinite(q)) and abs(np.linalg.norm(q) - 1.0) < 0.1):
             return self._drop("ODOMETRY: quaternion not unit")
-        w, x, y, z = q / np.linalg.norm(q)
-        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-        vel_ned = R @ np.array([m.vx, m.vy, m.vz], dtype=float)
+        vel_ned = dcm_from_quat(q / np.linalg.norm(q)) @ np.array([m.vx, m.vy, m.vz], dtype=float)
         return self._state("ODOMETRY", m.time_usec * 1e-6, FLIP * ned, q, vel_ned,
                            (m.rollspeed, m.pitchspeed, m.yawspeed), m)
 

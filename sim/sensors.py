@@ -94,14 +94,6 @@ def _alt_at_pressure(p_hPa: float) -> float:
     return (1.0 - (p_hPa / 1013.25) ** (1.0 / 5.25588)) / 2.25577e-5
 
 
-def _dcm_from_quat(q: np.ndarray) -> np.ndarray:
-    """(3, 3) rotation matrix of a [w, x, y, z] quaternion (body -> world)."""
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-
-
 def _int16(x: float) -> int:
     return int(np.clip(round(x), -32768, 32767))
 
@@ -127,7 +119,7 @@ class SensorModel:
         """(q body FRD -> NED, R_ned_from_frd, vel_ned_m_s, rates_frd_rad_s, specific force FRD m/s^2)."""
         _, euler, vel, rates = frames.state_to_ned(truth.state)
         q = frames.quat_from_euler(*euler.tolist())
-        R = _dcm_from_quat(q)
+        R = frames.dcm_from_quat(q)
         accel_ned = frames.FLIP * truth.accel_m_s2
         f_frd = R.T @ (accel_ned - np.array([0.0, 0.0, self.g]))
         return q, R, vel, rates, f_frd
