@@ -38,7 +38,6 @@ from rossgc_mav.ardupilot_link import DEFAULT_PORT, PWM_FULL_US, PWM_OFF_US, unp
 from rossgc_mav.vehicle import Vehicle
 
 from .plant import AlphaSpec, Plant, TruthState
-from .px4_sim import TruthLog
 from .sensors import SensorModel, SensorNoise
 from .threaded import ThreadedSim
 
@@ -113,15 +112,6 @@ class ArduPilotJsonSim(ThreadedSim):
     def address(self) -> tuple[str, int]:
         """The bound (host, port); pass port 0 to the constructor for a free one."""
         return self.sock.getsockname()
-
-    @property
-    def truth(self) -> TruthState:
-        return self._truth
-
-    def truth_log(self) -> TruthLog:
-        """Truth at about log_rate_hz since the last reset (the last history_s seconds)."""
-        with self._lock:
-            return TruthLog.of(list(self._log))
 
     def stats(self) -> JsonSimStats:
         with self._lock:

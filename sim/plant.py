@@ -25,7 +25,7 @@ from rossgc_mav.controller import thrust_from_command
 from rossgc_mav.model import QuadModel, eq10
 from rossgc_mav.vehicle import N_INPUT, N_STATE, Vehicle
 
-__all__ = ["AlphaSpec", "Plant", "TruthState", "MIN_PHYSICS_RATE_HZ"]
+__all__ = ["AlphaSpec", "Plant", "TruthLog", "TruthState", "MIN_PHYSICS_RATE_HZ"]
 
 MIN_PHYSICS_RATE_HZ = 500.0
 
@@ -69,6 +69,22 @@ class TruthState:
     alpha: np.ndarray  # (4,) variation used in the last physics step
     accel_m_s2: np.ndarray  # (3,) linear acceleration, world NWU (zero while landed)
     landed: bool
+
+
+@dataclass(frozen=True)
+class TruthLog:
+    """Plant truth over time (paper frame): a simulator's history, stacked."""
+
+    time_s: np.ndarray  # (N,)
+    state: np.ndarray  # (N, 12)
+    thrusts_N: np.ndarray  # (N, 4)
+    alpha: np.ndarray  # (N, 4)
+
+    @classmethod
+    def of(cls, rows) -> "TruthLog":
+        """Stacked from TruthState rows."""
+        return cls(time_s=np.array([r.time_s for r in rows]), state=np.array([r.state for r in rows]),
+                   thrusts_N=np.array([r.thrusts_N for r in rows]), alpha=np.array([r.alpha for r in rows]))
 
 
 @njit(cache=True)

@@ -39,7 +39,7 @@ from rossgc_mav.geodetic import PX4_SITL_ORIGIN, GeoOrigin
 from rossgc_mav.polling import wait_readable
 from rossgc_mav.vehicle import Vehicle
 
-from .plant import AlphaSpec, Plant, TruthState
+from .plant import AlphaSpec, Plant, TruthLog, TruthState
 from .sensors import SensorModel, SensorNoise
 from .threaded import ThreadedSim
 
@@ -73,22 +73,6 @@ class SimStats:
     peer_sysid: int | None
     armed: bool
     peer_lockstep: bool  # bit 0 of the last HIL_ACTUATOR_CONTROLS.flags
-
-
-@dataclass(frozen=True)
-class TruthLog:
-    """Plant truth at every sensor period (paper frame)."""
-
-    time_s: np.ndarray  # (N,)
-    state: np.ndarray  # (N, 12)
-    thrusts_N: np.ndarray  # (N, 4)
-    alpha: np.ndarray  # (N, 4)
-
-    @classmethod
-    def of(cls, rows) -> "TruthLog":
-        """Stacked from TruthState rows."""
-        return cls(time_s=np.array([r.time_s for r in rows]), state=np.array([r.state for r in rows]),
-                   thrusts_N=np.array([r.thrusts_N for r in rows]), alpha=np.array([r.alpha for r in rows]))
 
 
 def _parser() -> mavlink2.MAVLink:
@@ -279,14 +263,6 @@ class Px4Sim(ThreadedSim):
     def address(self) -> tuple[str, int]:
         """The bound (host, port); pass port 0 to the constructor for a free one."""
         return self._link.sock.getsockname()
-
-    @property
-    def truth(self) -> TruthState:
-        return self._truth
-
-    def truth_log(self) -> TruthLog:
-        with self._lock:
-            return TruthLog.of(list(self._log))
 
     def truth_at(self, time_s: float) -> TruthState:
         """Logged truth nearest to simulated time_s (within the kept history)."""

@@ -63,21 +63,29 @@ def run(args: argparse.Namespace) -> int:
     if args.ardupilot_json is not None:
         return _run_ardupilot_json(args)
     transport, addr = ("tcp", args.tcp) if args.tcp else ("udp", args.udp)
-    try:
-        vehicle = load_vehicle(args.vehicle)
-        sim = Px4Sim(vehicle, addr, transport=transport, lockstep=not args.realtime, seed=args.seed,
-                     alpha=args.alpha, alpha_model=args.alpha_model, physics_rate_hz=args.physics_rate,
-                     spin_s=default_spin_s(not args.realtime, args.spin_us))
-    except (VehicleError, ValueError) as e:
-        print(f"rossgc sitl: {e}")
-        return 2
-    except OSError as e:
-        print(f"rossgc sitl: cannot bind {transport.upper()} {addr[0]}:{addr[1]}: {e.strerror}")
+    vehicle, sim = _open(args.vehicle, f"{transport.upper()} {addr[0]}:{addr[1]}", lambda v: Px4Sim(
+        v, addr, transport=transport, lockstep=not args.realtime, seed=args.seed, alpha=args.alpha,
+        alpha_model=args.alpha_model, physics_rate_hz=args.physics_rate,
+        spin_s=default_spin_s(not args.realtime, args.spin_us)))
+    if sim is None:
         return 2
     mode = "realtime" if args.realtime else "lockstep"
     print(f"rossgc sitl: {vehicle.name} on {transport} {sim.address[0]}:{sim.address[1]}, {mode}, "
           f"physics {1.0 / sim.plant.dt_s:.0f} Hz, sensors {1.0 / sim.sensor_period_s:.0f} Hz, alpha {args.alpha.mode}")
     return _run_with_status(sim, args.duration, _status_line, "simulator")
+
+
+def _open(vehicle_path: str, where: str, make):
+    """(vehicle, make(vehicle)), or (None, None) after printing why (bad vehicle or settings, or
+    the address cannot be bound)."""
+    try:
+        vehicle = load_vehicle(vehicle_path)
+        return vehicle, make(vehicle)
+    except (VehicleError, ValueError) as e:
+        print(f"rossgc sitl: {e}")
+    except OSError as e:
+        print(f"rossgc sitl: cannot bind {where}: {e.strerror}")
+    return None, None
 
 
 def _run_with_status(sim, duration_s: float | None, status_line, what: str) -> int:
@@ -115,15 +123,9 @@ def _run_ardupilot_json(args: argparse.Namespace) -> int:
     if args.realtime:
         print("rossgc sitl: --realtime does not apply to --ardupilot-json (ArduPilot's JSON SITL is lockstep)")
         return 2
-    try:
-        vehicle = load_vehicle(args.vehicle)
-        sim = ArduPilotJsonSim(vehicle, addr, seed=args.seed, alpha=args.alpha, alpha_model=args.alpha_model,
-                               min_physics_rate_hz=args.physics_rate)
-    except (VehicleError, ValueError) as e:
-        print(f"rossgc sitl: {e}")
-        return 2
-    except OSError as e:
-        print(f"rossgc sitl: cannot bind UDP {addr[0]}:{addr[1]}: {e.strerror}")
+    vehicle, sim = _open(args.vehicle, f"UDP {addr[0]}:{addr[1]}", lambda v: ArduPilotJsonSim(
+        v, addr, seed=args.seed, alpha=args.alpha, alpha_model=args.alpha_model, min_physics_rate_hz=args.physics_rate))
+    if sim is None:
         return 2
     print(f"rossgc sitl: {vehicle.name} as ArduPilot JSON backend on udp {sim.address[0]}:{sim.address[1]}, "
           f"lockstep, physics >= {args.physics_rate:.0f} Hz, alpha {args.alpha.mode}", flush=True)

@@ -1,15 +1,19 @@
-"""One way to run a simulator loop in a thread, shared by the PX4-protocol and ArduPilot-JSON SITLs."""
+"""One way to run a simulator loop in a thread and read its truth, shared by the PX4-protocol and
+ArduPilot-JSON SITLs."""
 from __future__ import annotations
 
 import logging
 import threading
+
+from .plant import TruthLog, TruthState
 
 log = logging.getLogger(__name__)
 
 
 class ThreadedSim:
     """Subclasses define ``run(duration_s)`` (returning when ``self._stop`` is set), ``_close_io()``
-    and set ``THREAD_NAME``; they call ``ThreadedSim.__init__`` before use."""
+    and set ``THREAD_NAME``; they call ``ThreadedSim.__init__`` before use and keep ``_truth`` (the
+    latest TruthState), ``_log`` (a deque of TruthState) and ``_lock`` (guarding ``_log``)."""
 
     THREAD_NAME = "sim"
 
@@ -17,6 +21,15 @@ class ThreadedSim:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None  # what stopped the thread, if anything
+
+    @property
+    def truth(self) -> TruthState:
+        return self._truth
+
+    def truth_log(self) -> TruthLog:
+        """The kept truth history (any thread)."""
+        with self._lock:
+            return TruthLog.of(list(self._log))
 
     def start_thread(self, duration_s: float | None = None) -> threading.Thread:
         """run(duration_s) in a daemon thread; stop() ends it."""
