@@ -100,6 +100,14 @@ def _estimator(vehicle):
     return make_estimator("sensors", gravity_m_s2=vehicle.gravity_m_s2, mag_declination_rad=math.atan2(e, n))
 
 
+def _hover_loop(vehicle, cert, policy):
+    """The benchmarked ControlLoop: INS EKF, hover setpoint at the origin, the NN under the monitor."""
+    from rossgc_mav.service import ControlLoop
+
+    return ControlLoop(Controller(QuadModel.from_vehicle(vehicle), nominal_gain(vehicle), policy),
+                       _estimator(vehicle), refmod.setpoint([0, 0, 0]), certificate=cert)
+
+
 # --- 1. compute ----------------------------------------------------------------------------------
 def _recorded_stream(vehicle, seconds: float):
     """[(kind, measurement)] of a hovering SITL, decoded by the link's decoder."""
@@ -136,12 +144,7 @@ def _recorded_stream(vehicle, seconds: float):
 def _compute_pass(vehicle, cert, policy, stream) -> tuple[np.ndarray, np.ndarray, str]:
     """(wall [us], thread CPU [us] per control step after the first second, final mode) of one
     fresh ControlLoop over the recorded stream."""
-    from rossgc_mav.service import ControlLoop
-
-    model = QuadModel.from_vehicle(vehicle)
-    loop = ControlLoop(Controller(model, nominal_gain(vehicle), policy),
-                       _estimator(vehicle), refmod.setpoint([0, 0, 0]),
-                       certificate=cert)
+    loop = _hover_loop(vehicle, cert, policy)
     wall, cpu = _StepTimer(time.perf_counter_ns), _StepTimer(time.thread_time_ns)
     gc.freeze()  # as FlightService.run does
     for r in stream:
@@ -179,11 +182,8 @@ def bench_compute(vehicle, cert, policy, seconds: float, passes: int = 3) -> lis
 def bench_compute_repeat(vehicle, cert, policy, n: int = 2750) -> dict:
     """The machine's noise floor for bench_compute: one and the same control step (no measurement
     update) n times; its p99 / p50 spread is the machine's, not the code's."""
-    from rossgc_mav.service import ControlLoop
-
     stream = _recorded_stream(vehicle, 2.0)
-    loop = ControlLoop(Controller(QuadModel.from_vehicle(vehicle), nominal_gain(vehicle), policy),
-                       _estimator(vehicle), refmod.setpoint([0, 0, 0]), certificate=cert)
+    loop = _hover_loop(vehicle, cert, policy)
     for r in stream:
         loop.measure(r)
     t = stream[-1].data.t_s
@@ -256,18 +256,15 @@ def _latency_peer(port_q, n: int, result_q) -> None:
 
 def bench_latency(vehicle, cert, policy, n: int) -> dict:
     from rossgc_mav.px4_link import Px4Link
-    from rossgc_mav.service import ControlLoop, FlightService
+    from rossgc_mav.service import FlightService
 
     ctx = mp.get_context("fork")
     port_q, result_q = ctx.Queue(), ctx.Queue()
     peer = ctx.Process(target=_latency_peer, args=(port_q, n, result_q), daemon=True)
     peer.start()
     port = port_q.get(timeout=30)
-    model = QuadModel.from_vehicle(vehicle)
     link = Px4Link(f"udpout:127.0.0.1:{port}", spin_s=default_spin_s(True))
-    loop = ControlLoop(Controller(model, nominal_gain(vehicle), policy),
-                       _estimator(vehicle), refmod.setpoint([0, 0, 0]),
-                       certificate=cert)
+    loop = _hover_loop(vehicle, cert, policy)
     svc = FlightService(link, loop)
     svc.run(n * 0.004 - 1e-6, wall_timeout_s=120)
     lat = np.array(result_q.get(timeout=30)[50:]) / 1e3
@@ -295,7 +292,7 @@ def _sim_process(vehicle_path: str, port_q, lockstep: bool, sensor_rate_hz: floa
 def bench_sitl(vehicle_path: str, cert, policy, *, lockstep: bool, sensor_rate_hz: float, seconds: float,
                sim_spin_s: float, service_spin_s: float) -> dict:
     from rossgc_mav.px4_link import Px4Link
-    from rossgc_mav.service import ControlLoop, FlightService
+    from rossgc_mav.service import FlightService
 
     vehicle = load_vehicle(vehicle_path)
     ctx = mp.get_context("fork")
@@ -304,11 +301,8 @@ def bench_sitl(vehicle_path: str, cert, policy, *, lockstep: bool, sensor_rate_h
                        args=(vehicle_path, port_q, lockstep, sensor_rate_hz, seconds, stats_q, sim_spin_s))
     proc.start()
     port = port_q.get(timeout=30)
-    model = QuadModel.from_vehicle(vehicle)
     link = Px4Link(f"udpout:127.0.0.1:{port}", lockstep=lockstep, spin_s=service_spin_s)
-    loop = ControlLoop(Controller(model, nominal_gain(vehicle), policy),
-                       _estimator(vehicle), refmod.setpoint([0, 0, 0]),
-                       certificate=cert)
+    loop = _hover_loop(vehicle, cert, policy)
     t0 = time.monotonic()
     summary = FlightService(link, loop).run(seconds, wall_timeout_s=seconds * 3 + 60)
     wall = time.monotonic() - t0
