@@ -226,23 +226,25 @@ class Decoder:
 
     def _attitude(self, m) -> Received:
         v = np.array([m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed], dtype=float)
-        if not np.all(np.isfinite(v)) or np.abs(v[:3]).max() > 2 * math.pi or np.abs(v[3:]).max() > _MAX_GYRO_RAD_S:
-            return self._drop("ATTITUDE: out of range")
-        t = m.time_boot_ms * 1e-3
-        if self._time_ok("attitude", t):
-            return self._drop("ATTITUDE: time not increasing")
-        return Received("state", StateMeasurement(t_s=t, index=np.array([3, 4, 5, 9, 10, 11]),
-                                                  values=np.tile(FLIP, 2) * v, std=_STATE_STD[[3, 4, 5, 9, 10, 11]]), m)
+        return self._partial_state("ATTITUDE", "attitude", m, v, (3, 4, 5, 9, 10, 11), 2 * math.pi, _MAX_GYRO_RAD_S)
 
     def _local_position_ned(self, m) -> Received:
         v = np.array([m.x, m.y, m.z, m.vx, m.vy, m.vz], dtype=float)
-        if not np.all(np.isfinite(v)) or np.abs(v[:3]).max() > _MAX_RANGE_M or np.abs(v[3:]).max() > _MAX_SPEED_M_S:
-            return self._drop("LOCAL_POSITION_NED: out of range")
+        return self._partial_state("LOCAL_POSITION_NED", "local_position", m, v, (0, 1, 2, 6, 7, 8), _MAX_RANGE_M,
+                                   _MAX_SPEED_M_S)
+
+    def _partial_state(self, kind: str, stream: str, m, v: np.ndarray, index: tuple, lim_first: float,
+                       lim_second: float) -> Received:
+        """Six NED/FRD components v (two triples, limited by lim_first / lim_second) of the state
+        entries ``index``, stamped by time_boot_ms."""
+        if not np.all(np.isfinite(v)) or np.abs(v[:3]).max() > lim_first or np.abs(v[3:]).max() > lim_second:
+            return self._drop(f"{kind}: out of range")
         t = m.time_boot_ms * 1e-3
-        if self._time_ok("local_position", t):
-            return self._drop("LOCAL_POSITION_NED: time not increasing")
-        return Received("state", StateMeasurement(t_s=t, index=np.array([0, 1, 2, 6, 7, 8]),
-                                                  values=np.tile(FLIP, 2) * v, std=_STATE_STD[[0, 1, 2, 6, 7, 8]]), m)
+        if self._time_ok(stream, t):
+            return self._drop(f"{kind}: time not increasing")
+        idx = np.array(index)
+        return Received("state", StateMeasurement(t_s=t, index=idx, values=np.tile(FLIP, 2) * v, std=_STATE_STD[idx]),
+                        m)
 
 
 _DECODERS = {"HIL_SENSOR": Decoder._hil_sensor, "HIL_GPS": Decoder._hil_gps,

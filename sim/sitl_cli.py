@@ -111,11 +111,16 @@ def _run_with_status(sim, duration_s: float | None, status_line, what: str) -> i
 
 def _status_line(sim: Px4Sim, speed_x: float) -> str:
     """One line of state; speed_x = simulated / wall seconds since the last line."""
-    st, s = sim.stats(), sim.truth.state
+    st = sim.stats()
     peer = f"{st.peer[0]}:{st.peer[1]} sys {st.peer_sysid}" if st.peer else "waiting for heartbeat"
-    return (f"t={st.time_s:8.2f}s ({speed_x:5.1f}x)  {peer}  {'ARMED' if st.armed else 'disarmed'}  "
-            f"pos NWU=({s[0]:+.2f},{s[1]:+.2f},{s[2]:+.2f}) m  thrust={sim.truth.thrusts_N.sum():5.2f} N  "
-            f"sensor={st.sensor_sent} act={st.actuator_received} bad={st.malformed}  [{time.strftime('%H:%M:%S')}]")
+    return _line(sim, st.time_s, speed_x, f"{peer}  {'ARMED' if st.armed else 'disarmed'}",
+                 f"sensor={st.sensor_sent} act={st.actuator_received} bad={st.malformed}")
+
+
+def _line(sim, time_s: float, speed_x: float, who: str, counters: str) -> str:
+    s = sim.truth.state
+    return (f"t={time_s:8.2f}s ({speed_x:5.1f}x)  {who}  pos NWU=({s[0]:+.2f},{s[1]:+.2f},{s[2]:+.2f}) m  "
+            f"thrust={sim.truth.thrusts_N.sum():5.2f} N  {counters}  [{time.strftime('%H:%M:%S')}]")
 
 
 def _run_ardupilot_json(args: argparse.Namespace) -> int:
@@ -133,8 +138,6 @@ def _run_ardupilot_json(args: argparse.Namespace) -> int:
 
 
 def _json_status_line(sim: ArduPilotJsonSim, speed_x: float) -> str:
-    st, s = sim.stats(), sim.truth.state
+    st = sim.stats()
     peer = f"{st.peer[0]}:{st.peer[1]} at {st.frame_rate_hz} Hz" if st.peer else "waiting for servo packets"
-    return (f"t={st.time_s:8.2f}s ({speed_x:5.1f}x)  {peer}  pos NWU=({s[0]:+.2f},{s[1]:+.2f},{s[2]:+.2f}) m  "
-            f"thrust={sim.truth.thrusts_N.sum():5.2f} N  frames={st.frames} resends={st.resends} "
-            f"resets={st.resets} bad={st.malformed}  [{time.strftime('%H:%M:%S')}]")
+    return _line(sim, st.time_s, speed_x, peer, f"frames={st.frames} resends={st.resends} resets={st.resets} bad={st.malformed}")
