@@ -15,7 +15,10 @@ A run ends at its duration or once the path's end is reached and the vehicle has
 the settling band of it (below 0.1 m/s) for 3 s. Table: settling time (position error stays
 below 5 % of the 1.4 m step), RMS / max / final position error (SITL truth against the final
 target for the step, against the commanded reference for the trajectory), NN fallbacks, % of
-steps with V <= c, and when the path's end was reached.
+steps with V <= c, when the path's end was reached and how far along the path (lam / lam_end) the
+reference got by the end: the governed S-trajectory, held to V <= 0.5 c about hover points, moves
+slowly (the certified loop regulates to a point; the reference carries no velocity) and needs about
+120 s for the 18 s path, so in 25 s it covers part of it.
 Writes runs/<UTC time>/<scenario>.mcap, summary.json and the report PNGs (rossgc_mav.report).
 
 Scenarios run two at a time in forked worker processes (the machine's two cores).
@@ -201,27 +204,32 @@ def _metrics(sc: Scenario, loop, summary) -> dict:
         outside = np.nonzero(err > band)[0]
         settle = 0.0 if outside.size == 0 else (float(t[outside[-1] + 1]) if outside[-1] + 1 < len(t) else math.nan)
     done = next((float(ti) for ti, r in zip(t, h) if r.reference.done), math.nan)
+    lam_end = loop.reference.lam_end
+    path_pct = 100.0 if lam_end == 0 else 100.0 * h[-1].reference.lam / lam_end
     return {"scenario": sc.name, "kind": sc.kind, "controller": "PD+NN" if sc.nn else "PD", "governed": sc.governed,
             "duration_s": float(t[-1]), "settling_s": settle, "rms_error_m": float(np.sqrt(np.mean(err ** 2))),
             "max_error_m": float(err.max()), "final_error_m": float(err[-1]), "fallbacks": summary.fallbacks,
-            "certified_pct": 100.0 * summary.certified_fraction, "path_done_s": done, "steps": summary.steps,
+            "certified_pct": 100.0 * summary.certified_fraction, "path_done_s": done,
+            "path_pct": path_pct, "steps": summary.steps,
             "wall_s": summary.wall_time_s, "completed": summary.stopped_by in ("duration", "condition"),
             "mode_end": summary.final_mode, "link_drops": summary.link_drops}
 
 
 def _fmt(x, spec: str) -> str:
-    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
+    """format(x, spec), or "-" right-aligned to the same width when x is missing."""
+    missing = x is None or (isinstance(x, float) and math.isnan(x))
+    return format("-", ">" + spec.split(".")[0]) if missing else format(x, spec)
 
 
 def _table(rows: list[dict]) -> str:
     head = (f"{'scenario':<12} {'controller':<10} {'gov':<4} {'settle s':>8} {'rms m':>7} {'max m':>7} "
-            f"{'final m':>7} {'fallbk':>6} {'V<=c %':>7} {'path done s':>11} {'sim/wall':>8}")
+            f"{'final m':>7} {'fallbk':>6} {'V<=c %':>7} {'path done s':>11} {'path %':>6} {'sim/wall':>8}")
     lines = [head, "-" * len(head)]
     for r in rows:
         lines.append(f"{r['kind']:<12} {r['controller']:<10} {'yes' if r['governed'] else 'no':<4} "
                      f"{_fmt(r['settling_s'], '8.2f')} {r['rms_error_m']:7.3f} {r['max_error_m']:7.3f} "
                      f"{r['final_error_m']:7.3f} {r['fallbacks']:6d} {_fmt(r['certified_pct'], '7.1f')} "
-                     f"{_fmt(r['path_done_s'], '11.2f')} {r['duration_s'] / r['wall_s']:7.1f}x")
+                     f"{_fmt(r['path_done_s'], '11.2f')} {r['path_pct']:6.1f} {r['duration_s'] / r['wall_s']:7.1f}x")
     lines.append(f"settle: position error stays below {SETTLE_BAND:.0%} of the step; errors are SITL truth vs the "
                  "final target (step) or the commanded reference (s-traj)")
     return "\n".join(lines)

@@ -31,6 +31,11 @@ def test_fly_short_flies_every_scenario_and_writes_logs_and_plots(vehicle, files
     assert 0.3 < by["step_pd"]["final_error_m"] < 1.35
     assert by["step_pdnn"]["governed"] and by["step_pdnn"]["fallbacks"] == 0
     assert by["step_pdnn"]["mode_end"] == Mode.NN and by["step_pd"]["mode_end"] == Mode.PD_ONLY
+    # a setpoint is all path at once; the 18 s trajectory is a sixth done after 3 s at its own pace,
+    # and the governed one has moved but not beyond that
+    assert by["step_pd"]["path_pct"] == 100.0
+    assert by["s-traj_pd"]["path_pct"] == pytest.approx(100 * 3 / 18, abs=0.5)
+    assert 0 < by["s-traj_pdnn"]["path_pct"] <= by["s-traj_pd"]["path_pct"] + 1e-9
     log = read_log(tmp_path / "s-traj_pdnn.mcap")
     assert len(log["/truth"]) == len(log["/control"]) == 751
     assert {p.name for p in (tmp_path / "step_pd-report").glob("*.png")} >= {"position.png", "lyapunov.png"}

@@ -25,6 +25,8 @@
              p99 / max.
    timer     the platform's floor for 4.: a bare Python loop waking every 2 ms (select, as the SITL
              does) for the same time: wake-ups later than one period. Nothing of the project runs.
+   spin      the same for a loop that never sleeps: gaps in which the process was not run at all
+             (longer than 2 ms: a period missed by any code, however fast).
 
 Without the shipped certificate/policy it builds stand-ins (:func:`standin_certificate`,
 :func:`standin_policy`; the tests use them too): P of the linearised PD loop, a small random
@@ -386,6 +388,23 @@ def bench_timer_floor(seconds: float, period_s: float = 0.002) -> dict:
             "late_max_us": float(late_us.max())}
 
 
+def bench_spin_floor(seconds: float, period_s: float = 0.002) -> dict:
+    """A bare loop that never sleeps, reading the clock: the gaps in which this process did not run
+    at all (the VM or the kernel ran something else). A gap longer than period_s is a missed
+    period for any code, however fast."""
+    gaps = []
+    prev = time.perf_counter()
+    end = prev + seconds
+    while prev < end:
+        now = time.perf_counter()
+        if now - prev > 1e-4:
+            gaps.append(now - prev)
+        prev = now
+    g = np.array(gaps + [0.0]) * 1e6
+    return {"seconds": seconds, "gaps_over_period": int((g > period_s * 1e6).sum()),
+            "gaps_over_half_period": int((g > period_s * 0.5e6).sum()), "gap_max_us": float(g.max())}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--vehicle", default=None, help="default: the vehicle the certificate names")
@@ -431,7 +450,8 @@ def main(argv=None) -> int:
              ("real time 500 Hz", bench_sitl(args.vehicle, cert, policy, lockstep=False, sensor_rate_hz=500.0,
                                              seconds=args.realtime_s, sim_spin_s=0.0,
                                              service_spin_s=args.realtime_spin_us * 1e-6)),
-             ("timer floor: bare 2 ms select loop", bench_timer_floor(args.realtime_s))]
+             ("timer floor: bare 2 ms select loop", bench_timer_floor(args.realtime_s)),
+             ("spin floor: bare busy loop, never sleeping", bench_spin_floor(args.realtime_s))]
     for name, r in rows:
         print(f"{name:<50} " + ", ".join(f"{k}={v:.1f}" if isinstance(v, float) else f"{k}={v}" for k, v in r.items()))
     return 0
