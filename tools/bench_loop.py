@@ -16,6 +16,9 @@
              as in lockstep, rossgc_mav/polling.py).
 3. lockstep  built-in SITL (its own process) + service, lockstep, both busy-polling: simulated / wall
              time while stepping (target >= 50x), and end to end with the start-up.
+   breakdown a second, instrumented lockstep run (10 s): where one cycle's wall time goes, stage by
+             stage on both sides (mean us per cycle; service_wait = the SITL's turn, sitl_wait = the
+             service's turn, each with both hops).
    floor     the same two-process HIL_SENSOR <-> HIL_ACTUATOR_CONTROLS exchange through pymavlink with
              no physics, sensors, estimator or control: the most any Python pair of this protocol
              reaches here (as a lockstep speed at 250 Hz).
@@ -277,22 +280,122 @@ def bench_latency(vehicle, cert, policy, n: int) -> dict:
 
 # --- 3./4. against the built-in SITL ----------------------------------------------------------------
 def _sim_process(vehicle_path: str, port_q, lockstep: bool, sensor_rate_hz: float, seconds: float, stats_q,
-                 spin_s: float) -> None:
-    from sim.px4_sim import Px4Sim
+                 spin_s: float, breakdown: bool = False) -> None:
+    import sim.px4_sim as px4_sim
 
     v = load_vehicle(vehicle_path)
-    sim = Px4Sim(v, ("127.0.0.1", 0), lockstep=lockstep, seed=0, ground_z_m=None,
-                 initial_thrusts_N=QuadModel.from_vehicle(v).hover_thrust, sensor_rate_hz=sensor_rate_hz,
-                 physics_rate_hz=max(1000.0, 2 * sensor_rate_hz), spin_s=spin_s)
+    clock = _StageClock()
+    if breakdown:
+        _time_sitl_stages(clock, px4_sim)
+    sim = px4_sim.Px4Sim(v, ("127.0.0.1", 0), lockstep=lockstep, seed=0, ground_z_m=None,
+                         initial_thrusts_N=QuadModel.from_vehicle(v).hover_thrust, sensor_rate_hz=sensor_rate_hz,
+                         physics_rate_hz=max(1000.0, 2 * sensor_rate_hz), spin_s=spin_s)
     port_q.put(sim.address[1])
     # lockstep: one period past the service's last answer; real time: a little longer than the service
     stats = sim.run(seconds + (1.5 / sensor_rate_hz if lockstep else 0.5), wall_timeout_s=seconds * 3 + 60)
-    stats_q.put((stats.lockstep_steps, stats.late_periods))
+    clock.restore()
+    stats_q.put((stats.lockstep_steps, stats.late_periods, clock.ns))
     sim.close()
 
 
+class _StageClock:
+    """Wall time summed per stage, by wrapping functions and methods in place (instrumentation of
+    the lockstep breakdown; the wrapped code itself is unchanged). Stages may nest."""
+
+    def __init__(self):
+        self.ns: dict[str, int] = {}
+        self._undo = []
+
+    def wrap(self, owner, attr: str, stage: str) -> None:
+        f = getattr(owner, attr)
+        self.ns[stage] = 0
+
+        def timed(*a, **k):
+            t0 = time.perf_counter_ns()
+            try:
+                return f(*a, **k)
+            finally:
+                self.ns[stage] += time.perf_counter_ns() - t0
+
+        setattr(owner, attr, timed)
+        self._undo.append((owner, attr, f))
+
+    def reset(self) -> None:
+        self.ns = dict.fromkeys(self.ns, 0)
+
+    def reset_on_first(self, owner, attr: str) -> None:
+        """Zero the sums when owner.attr is first called (the start-up is not a cycle)."""
+        f = getattr(owner, attr)
+
+        def first(*a, **k):
+            setattr(owner, attr, f)
+            self.reset()
+            return f(*a, **k)
+
+        setattr(owner, attr, first)
+        self._undo.append((owner, attr, f))
+
+    def restore(self) -> None:
+        for owner, attr, f in reversed(self._undo):
+            setattr(owner, attr, f)
+        self._undo.clear()
+
+
+def _time_sitl_stages(clock: _StageClock, px4_sim) -> None:
+    clock.wrap(px4_sim.Px4Sim, "_lockstep_step", "period")
+    clock.wrap(px4_sim, "wait_readable", "wait")  # for the service's answer
+    clock.wrap(px4_sim._UdpLink, "read", "receive+parse")
+    clock.wrap(px4_sim.Px4Sim, "_on_input", "actuator handling")
+    clock.wrap(px4_sim.Px4Sim, "_advance", "physics")
+    clock.wrap(px4_sim.Px4Sim, "_send_outputs", "sensors+encode+send")
+    clock.reset_on_first(px4_sim.Px4Sim, "_advance")  # the first answer has come
+
+
+def _time_service_stages(clock: _StageClock) -> None:
+    from rossgc_mav import px4_link, service
+
+    clock.wrap(px4_link, "wait_readable", "wait")  # for the SITL's next sample
+    clock.wrap(px4_link.Px4Link, "poll", "poll")
+    clock.wrap(px4_link.Decoder, "decode", "decode to paper frame")
+    clock.wrap(service.ControlLoop, "measure", "estimator (IMU sample)")
+    clock.wrap(service.ControlLoop, "decide", "control step")
+    clock.wrap(px4_link.Px4Link, "send_actuators", "encode+send")
+    clock.reset_on_first(service.ControlLoop, "decide")  # the first sample has come
+
+
+def bench_lockstep_breakdown(vehicle_path: str, cert, policy, seconds: float, spin_s: float) -> dict:
+    """Mean wall time per lockstep cycle [us] of each stage on both sides, from an instrumented
+    run (each wrapped call adds well under a microsecond). service_* stages are exclusive:
+    receive+parse = poll - wait - decode; loop_rest = what the service's run loop adds.
+    sitl_wait is the SITL waiting for the answer (the service's turn and both hops)."""
+    clock = _StageClock()
+    _time_service_stages(clock)
+    try:
+        r = bench_sitl(vehicle_path, cert, policy, lockstep=True, sensor_rate_hz=250.0, seconds=seconds,
+                       sim_spin_s=spin_s, service_spin_s=spin_s, clock=clock)
+    finally:
+        clock.restore()
+    n, svc, sitl = r["steps"] - 1, clock.ns, r["sitl_stages_ns"]
+    us = {k: v / n / 1e3 for k, v in svc.items()}
+    cycle = 4000.0 / r["speed_x"]
+    out = {"cycle_us": cycle, "service_wait_us": us["wait"],
+           "service_receive_parse_us": us["poll"] - us["wait"] - us["decode to paper frame"],
+           "service_decode_us": us["decode to paper frame"], "service_estimator_imu_us": us["estimator (IMU sample)"],
+           "service_control_step_us": us["control step"], "service_encode_send_us": us["encode+send"]}
+    out["service_loop_rest_us"] = cycle - sum(v for k, v in out.items() if k.startswith("service_"))
+    s = {k: v / n / 1e3 for k, v in sitl.items()}
+    out.update(sitl_wait_us=s["wait"], sitl_receive_parse_us=s["receive+parse"],
+               sitl_actuator_handling_us=s["actuator handling"], sitl_physics_us=s["physics"],
+               sitl_sensors_encode_send_us=s["sensors+encode+send"])
+    out["sitl_rest_us"] = s["period"] - sum(v for k, v in out.items() if k.startswith("sitl_"))
+    out["speed_x"] = r["speed_x"]
+    return out
+
+
 def bench_sitl(vehicle_path: str, cert, policy, *, lockstep: bool, sensor_rate_hz: float, seconds: float,
-               sim_spin_s: float, service_spin_s: float) -> dict:
+               sim_spin_s: float, service_spin_s: float, clock: _StageClock | None = None) -> dict:
+    """The service (this process) against the built-in SITL (a forked process). With ``clock`` (the
+    service's stages being timed) the SITL times its own stages too (returned as sitl_stages_ns)."""
     from rossgc_mav.px4_link import Px4Link
     from rossgc_mav.service import FlightService
 
@@ -300,7 +403,8 @@ def bench_sitl(vehicle_path: str, cert, policy, *, lockstep: bool, sensor_rate_h
     ctx = mp.get_context("fork")
     port_q, stats_q = ctx.Queue(), ctx.Queue()
     proc = ctx.Process(target=_sim_process, daemon=True,
-                       args=(vehicle_path, port_q, lockstep, sensor_rate_hz, seconds, stats_q, sim_spin_s))
+                       args=(vehicle_path, port_q, lockstep, sensor_rate_hz, seconds, stats_q, sim_spin_s,
+                             clock is not None))
     proc.start()
     port = port_q.get(timeout=30)
     link = Px4Link(f"udpout:127.0.0.1:{port}", lockstep=lockstep, spin_s=service_spin_s)
@@ -309,7 +413,7 @@ def bench_sitl(vehicle_path: str, cert, policy, *, lockstep: bool, sensor_rate_h
     summary = FlightService(link, loop).run(seconds, wall_timeout_s=seconds * 3 + 60)
     wall = time.monotonic() - t0
     link.close()
-    _, sim_late = stats_q.get(timeout=seconds + 60)
+    _, sim_late, sitl_ns = stats_q.get(timeout=seconds + 60)
     proc.join(30)
     out = {"sim_s": summary.sim_time_s, "wall_s": wall, "steps": summary.steps,
            "expected_steps": round(seconds * sensor_rate_hz) + 1}
@@ -319,6 +423,8 @@ def bench_sitl(vehicle_path: str, cert, policy, *, lockstep: bool, sensor_rate_h
         out.update(overruns=summary.overruns, late_steps=summary.late_steps, sim_late_periods=sim_late)
     out.update(step_p50_us=summary.step_p50_us, step_p99_us=summary.step_p99_us, step_max_us=summary.step_max_us,
                stopped_by=summary.stopped_by)
+    if clock is not None:
+        out["sitl_stages_ns"] = sitl_ns
     return out
 
 
@@ -446,6 +552,8 @@ def main(argv=None) -> int:
              ("lockstep vs built-in SITL", bench_sitl(args.vehicle, cert, policy, lockstep=True, sensor_rate_hz=250.0,
                                                       seconds=args.lockstep_s, sim_spin_s=default_spin_s(True, args.spin_us),
                                                       service_spin_s=default_spin_s(True, args.spin_us))),
+             ("lockstep cycle breakdown, us per cycle", bench_lockstep_breakdown(
+                 args.vehicle, cert, policy, min(args.lockstep_s, 10.0), default_spin_s(True, args.spin_us))),
              ("lockstep floor: pymavlink ping-pong, no work", bench_protocol_floor(5000)),
              ("real time 500 Hz", bench_sitl(args.vehicle, cert, policy, lockstep=False, sensor_rate_hz=500.0,
                                              seconds=args.realtime_s, sim_spin_s=0.0,
