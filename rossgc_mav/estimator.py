@@ -10,11 +10,13 @@ Two filters share one interface (``on_imu``, ``on_gps``, ``on_state``, ``estimat
     position + velocity update; baro height (its offset is a state, so GPS calibrates it) and
     magnetometer heading, each every ``aux_every`` IMU samples (25 Hz at 250 Hz), staggered so
     that a sample carries at most one update (GPS, baro or mag): a bounded step time.
-    filterpy's KalmanFilter carries the error covariance and makes the measurement updates; the
-    error is injected and reset after each update. The IMU-rate step (nominal state and
-    P <- F P F^T + Q) is one compiled kernel, :func:`_ins_propagate`: it runs every sample. GPS fixes
-    beyond the innovation gate are rejected; after 2 x max_rejections in a row one is accepted
-    (re-converge on GPS rather than drift on the IMU).
+    filterpy's KalmanFilter holds the error covariance; the 6-D GPS update is filterpy's
+    Joseph-form ``update`` (its functional form: the object's method also deep-copies z and keeps
+    prior/posterior copies, 2.5x the cost on the 10 Hz fix), the scalar baro and mag updates a
+    compiled Joseph form; the error is injected and reset after each update. The IMU-rate step
+    (nominal state and P <- F P F^T + Q) is one compiled kernel, :func:`_ins_propagate`: it runs
+    every sample. GPS fixes beyond the innovation gate are rejected; after 2 x max_rejections in
+    a row one is accepted (re-converge on GPS rather than drift on the IMU).
 :class:`StateKf` (source "state") - linear KF on full or partial state messages
     (HIL_STATE_QUATERNION / ODOMETRY: all 12; ATTITUDE or LOCAL_POSITION_NED: 6) with a
     constant-velocity / constant-rate model.
@@ -37,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
+from filterpy.kalman import update as kf_update  # the functional form: no copies of z, prior, posterior
 from numba import njit
 
 from .frames import dcm_from_quat, dcm_into, quat_from_euler, wrap_pi
@@ -500,7 +503,7 @@ class InsEkf:
     def _update(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, gate: float, counted: bool) -> bool:
         """Gated error-state update, then injection into the nominal state. True if fused.
         A scalar measurement (baro, mag heading: one in five samples) takes the compiled
-        :func:`_scalar_update`; the 6-D GPS fix takes filterpy's update."""
+        :func:`_scalar_update`; the 6-D GPS fix takes filterpy's ``update``."""
         kf = self.kf
         scalar = H.shape[0] == 1
         if scalar:
@@ -522,8 +525,8 @@ class InsEkf:
         if scalar:
             kf.P = P_post
         else:
-            kf.update(z, R=R, H=H)
-            dx = kf.x[:, 0]
+            x, kf.P = kf_update(kf.x, kf.P, z, R, H)
+            dx = x[:, 0]
         self.p = self.p + dx[0:3]
         self.v = self.v + dx[3:6]
         self.q = _qnormalise(_qmul(_qexp(*dx[6:9].tolist()), self.q))
