@@ -3,13 +3,13 @@ evaluations (§V-A, §V-B) PD-only and PD+NN with the shipped certificate and po
 
 Scenarios (each its own simulator on a free 127.0.0.1 port, lockstep, physics 500 Hz, alpha
 drawn uniformly in the vehicle's box every physics step as in the paper):
-    step     (up to 40 s) from a hover at the origin (state 0: at the reference altitude, no
+    step     (up to 40 s, --step-s) from a hover at the origin (state 0: at the reference altitude, no
              ground plane below) to [1.4, 0, 0] m. PD-only takes the raw step (the paper's
              nominal run); PD+NN moves the setpoint along the line through the reference
              governor (V <= 0.5 c, --governor-fraction) so that the NN stays inside the
              certified set (--no-governor gives it the raw step: the monitor then flies PD
              until V <= 0.8 c).
-    s-traj   (up to 25 s) the Table 6 waypoints through the min-snap trajectory, the target
+    s-traj   (up to 25 s, --s-traj-s) the Table 6 waypoints through the min-snap trajectory, the target
              being the next sample's position; governed the same way for PD+NN.
 A run ends at its duration or once the path's end is reached and the vehicle has stayed within
 the settling band of it (below 0.1 m/s) for 3 s. Table: settling time (position error stays
@@ -18,7 +18,7 @@ target for the step, against the commanded reference for the trajectory), NN fal
 steps with V <= c, when the path's end was reached and how far along the path (lam / lam_end) the
 reference got by the end: the governed S-trajectory, held to V <= 0.5 c about hover points, moves
 slowly (the certified loop regulates to a point; the reference carries no velocity) and needs about
-120 s for the 18 s path, so in 25 s it covers part of it.
+120 s for the 18 s path, so in 25 s it covers part of it (``--s-traj-s 130`` lets it finish).
 Writes runs/<UTC time>/<scenario>.mcap, summary.json and the report PNGs (rossgc_mav.report).
 
 Scenarios run two at a time in forked worker processes (the machine's two cores).
@@ -55,8 +55,13 @@ class Scenario:
     duration_s: float
 
 
-def scenarios(short: bool, governor: bool, with_nn: bool) -> list[Scenario]:
-    step_s, traj_s = (3.0, 3.0) if short else (40.0, 25.0)
+STEP_S, TRAJ_S, SHORT_S = 40.0, 25.0, 3.0  # the longest each scenario flies [s of simulated time]
+
+
+def scenarios(short: bool, governor: bool, with_nn: bool, step_s: float = STEP_S,
+              traj_s: float = TRAJ_S) -> list[Scenario]:
+    if short:
+        step_s = traj_s = SHORT_S
     out = []
     for kind, dur in (("step", step_s), ("s-traj", traj_s)):
         out.append(Scenario(f"{kind}_pd", kind, False, False, dur))
@@ -72,6 +77,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", default=str(paths.POLICIES / "iris.npz"), help="default %(default)s")
     p.add_argument("--out", default=None, help="output directory (default runs/<UTC time>)")
     p.add_argument("--short", action="store_true", help="3 s per scenario (smoke test)")
+    p.add_argument("--step-s", type=_positive, default=STEP_S,
+                   help="longest step run [s simulated] (default %(default)s; it ends once settled)")
+    p.add_argument("--s-traj-s", type=_positive, default=TRAJ_S,
+                   help="longest S-trajectory run [s simulated] (default %(default)s; the governed PD+NN "
+                        "run needs about 125 to finish the path)")
     p.add_argument("--no-governor", action="store_true", help="PD+NN takes the raw step / timed trajectory")
     p.add_argument("--governor-fraction", type=float, default=GOVERNOR_FRACTION,
                    help="the governor keeps V <= FRACTION * c (default %(default)s; the monitor re-engages at 0.8)")
@@ -80,6 +90,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-report", action="store_true", help="skip the PNGs")
     p.add_argument("--jobs", type=int, default=2, help="scenarios flown at once (default 2)")
+
+
+def _positive(text: str) -> float:
+    x = float(text)
+    if not x > 0 or not math.isfinite(x):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, found {text!r}")
+    return x
 
 
 def run(args: argparse.Namespace) -> int:
@@ -100,7 +117,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"rossgc fly: {args.policy} not found: PD only", file=sys.stderr)
     out = Path(args.out) if args.out else paths.REPO_ROOT / "runs" / time.strftime("%Y%m%d-%H%M%S", time.gmtime())
     out.mkdir(parents=True, exist_ok=True)
-    todo = scenarios(args.short, governor=not args.no_governor, with_nn=policy_path is not None)
+    todo = scenarios(args.short, governor=not args.no_governor, with_nn=policy_path is not None,
+                     step_s=args.step_s, traj_s=args.s_traj_s)
     jobs = [(sc, setup, out, args.alpha, args.source, args.seed, not args.no_report, args.governor_fraction)
             for sc in todo]
     _preload(setup.vehicle)

@@ -50,6 +50,18 @@ def test_fly_without_policy_flies_pd_only(vehicle, files, tmp_path, capsys):
     assert [r["scenario"] for r in json.loads((tmp_path / "summary.json").read_text())] == ["step_pd", "s-traj_pd"]
 
 
+def test_fly_scenario_lengths_are_options(vehicle, files, tmp_path, capsys):
+    cert, pol = files
+    rc = cli.main(["fly", "--no-report", "--step-s", "1", "--s-traj-s", "2", "--vehicle", vehicle.source,
+                   "--certificate", str(cert), "--policy", str(pol), "--out", str(tmp_path)])
+    assert rc == 0
+    steps = {r["scenario"]: r["steps"] for r in json.loads((tmp_path / "summary.json").read_text())}
+    assert steps == {"step_pd": 251, "step_pdnn": 251, "s-traj_pd": 501, "s-traj_pdnn": 501}  # 250 Hz
+    with pytest.raises(SystemExit):
+        cli.main(["fly", "--s-traj-s", "0"])
+    assert "positive number of seconds" in capsys.readouterr().err
+
+
 def test_fly_refuses_a_certificate_for_another_vehicle(vehicle, tmp_path, capsys):
     cert = standin_certificate(vehicle, tmp_path / "other.json", sha="f" * 64)
     assert cli.main(["fly", "--short", "--vehicle", vehicle.source, "--certificate", str(cert),
