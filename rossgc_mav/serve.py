@@ -216,7 +216,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mag-declination-deg", type=float, default=None,
                    help="magnetic declination [deg], east positive (default: the World Magnetic Model at --home, "
                         "else at the first GPS fix; jMAVSim's fixed field: 2.05)")
-    p.add_argument("--no-lockstep", action="store_true", help="do not set the lockstep flag")
+    p.add_argument("--no-lockstep", "--realtime", dest="no_lockstep", action="store_true",
+                   help="do not set the lockstep flag: for a simulator running in real time "
+                        "(--realtime: the name rossgc sitl uses)")
     p.add_argument("--spin-us", type=float, default=None, metavar="US",
                    help="busy-poll the simulator link this long before sleeping (default: 2000 in lockstep on a "
                         "machine with 2+ CPUs, else 0): saves the CPU wake-up on every hand-off; the simulator "

@@ -42,8 +42,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     where.add_argument("--ardupilot-json", type=_addr, default=None, metavar="HOST:PORT",
                        help="be an ArduPilot JSON physics backend on this UDP address (ArduPilot: 127.0.0.1:9002; "
                             "always lockstep, --physics-rate is the minimum, a multiple of the frame rate)")
-    p.add_argument("--realtime", action="store_true",
-                   help="free-running at wall-clock pace instead of lockstep with the autopilot")
+    p.add_argument("--realtime", "--no-lockstep", dest="realtime", action="store_true",
+                   help="free-running at wall-clock pace instead of lockstep with the autopilot "
+                        "(--no-lockstep: the name rossgc serve uses)")
     p.add_argument("--alpha", type=_alpha, default=AlphaSpec("random"), metavar="random|fixed:a,b,c,d|off",
                    help="thrust/torque variation: uniform in the vehicle's box per physics step (default), "
                         "fixed, or off")

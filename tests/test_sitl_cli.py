@@ -79,3 +79,17 @@ def test_bad_arguments_are_named():
     r = subprocess.run([sys.executable, "-m", "rossgc_mav.cli", "sitl", "--vehicle", "nope.toml"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "nope.toml" in r.stdout
+
+
+def test_realtime_flag_has_one_name_on_both_sides():
+    """rossgc sitl --realtime and rossgc serve --no-lockstep: each command takes the other's name too."""
+    import argparse
+
+    from rossgc_mav import serve
+    from sim import sitl_cli
+
+    for module, dest in ((sitl_cli, "realtime"), (serve, "no_lockstep")):
+        p = argparse.ArgumentParser()
+        module.add_arguments(p)
+        assert getattr(p.parse_args([]), dest) is False
+        assert all(getattr(p.parse_args([flag]), dest) is True for flag in ("--realtime", "--no-lockstep"))
