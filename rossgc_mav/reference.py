@@ -154,16 +154,20 @@ class _LineFromHere(PathReference):
 
 
 def trajectory(traj: Trajectory, lookahead_s: float, yaw_rad: float = 0.0,
-               governor: Governor | None = None) -> PathReference:
-    """Along ``traj``, targeting its position lookahead_s [s] ahead (one control period: paper §V-B)."""
+               governor: Governor | None = None, offset_m=(0.0, 0.0, 0.0)) -> PathReference:
+    """Along ``traj`` moved by offset_m (3,) [m], targeting its position lookahead_s [s] ahead (one
+    control period: paper §V-B)."""
     t0, T = float(traj.times_s[0]), traj.duration_s
-    return PathReference(lambda lam: traj.derivative(t0 + lam + lookahead_s, 0), lam_end=T, rate=1.0,
+    off = _vec3(offset_m, "trajectory offset")
+    return PathReference(lambda lam: traj.derivative(t0 + lam + lookahead_s, 0) + off, lam_end=T, rate=1.0,
                          yaw_rad=yaw_rad, governor=governor)
 
 
-def table6(lookahead_s: float, governor: Governor | None = None) -> PathReference:
-    """The paper's S-trajectory (Table 6 waypoints through min-snap), yaw 0."""
-    return trajectory(min_snap(TABLE6_WAYPOINTS_M, TABLE6_TIMES_S), lookahead_s, governor=governor)
+def table6(lookahead_s: float, governor: Governor | None = None, altitude_m: float = 0.0) -> PathReference:
+    """The paper's S-trajectory (Table 6 waypoints through min-snap, all at z = 0), yaw 0, flown
+    altitude_m [m] higher (a vehicle that starts on the ground needs one)."""
+    return trajectory(min_snap(TABLE6_WAYPOINTS_M, TABLE6_TIMES_S), lookahead_s, governor=governor,
+                      offset_m=(0.0, 0.0, altitude_m))
 
 
 def _vec3(x, what: str) -> np.ndarray:

@@ -3,7 +3,8 @@ protocol (the autopilot side; the simulator binds the port).
 
     rossgc serve --sim udpout:127.0.0.1:14560 --vehicle vehicles/iris.toml \\
         --certificate certificates/iris.json --policy policies/iris.npz --log runs/x.mcap \\
-        [--source sensors|state] [--setpoint x,y,z,yaw | --trajectory table6] [--duration S]
+        [--source sensors|state] [--setpoint x,y,z,yaw | --trajectory table6 [--trajectory-altitude M]]
+        [--duration S]
 
 ``--sim ardupilot-json:HOST:PORT`` flies an ArduPilot JSON physics backend instead
 (rossgc_mav/ardupilot_link.py). The vehicle defaults to the one the certificate names.
@@ -101,9 +102,11 @@ def load_setup(vehicle_path, certificate_path, policy_path) -> FlightSetup:
 
 
 def build_reference(setpoint: str | None, trajectory: str | None, certificate: Certificate | None,
-                    governor_fraction: float | None, speed_m_s: float = 1.0) -> refmod.PathReference:
-    """--setpoint "x,y,z,yaw" (m, m, m, rad; paper frame) or --trajectory table6; with a governor
-    fraction (and a certificate) the move is governed on V <= fraction * c."""
+                    governor_fraction: float | None, speed_m_s: float = 1.0,
+                    trajectory_altitude_m: float = 0.0) -> refmod.PathReference:
+    """--setpoint "x,y,z,yaw" (m, m, m, rad; paper frame) or --trajectory table6 (flown
+    trajectory_altitude_m [m] up); with a governor fraction (and a certificate) the move is governed
+    on V <= fraction * c."""
     gov = None
     if governor_fraction is not None:
         if certificate is None:
@@ -114,7 +117,11 @@ def build_reference(setpoint: str | None, trajectory: str | None, certificate: C
     if trajectory is not None:
         if trajectory != "table6":
             raise StartupError(f"--trajectory: only 'table6' is built in, found {trajectory!r}")
-        return refmod.table6(SENSOR_PERIOD_S, governor=gov)
+        if not math.isfinite(trajectory_altitude_m):
+            raise StartupError(f"--trajectory-altitude must be a number of metres, found {trajectory_altitude_m}")
+        return refmod.table6(SENSOR_PERIOD_S, governor=gov, altitude_m=trajectory_altitude_m)
+    if trajectory_altitude_m != 0.0:
+        raise StartupError("--trajectory-altitude moves a --trajectory; a --setpoint carries its own height")
     x, y, z, yaw = _parse_setpoint(setpoint or "0,0,0,0")
     if gov is None:
         return refmod.setpoint([x, y, z], yaw)
@@ -196,6 +203,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--setpoint", default=None, help="x,y,z,yaw [m, m, m, rad], paper frame (NWU); default 0,0,0,0")
     g.add_argument("--trajectory", default=None, help="'table6': the paper's min-snap S-trajectory")
+    p.add_argument("--trajectory-altitude", type=float, default=0.0, metavar="M",
+                   help="fly --trajectory this many metres up (paper z, default 0: the waypoints' own height; "
+                        "from the ground, e.g. 2: it climbs first)")
     g.add_argument("--gcs", action="store_true",
                    help="fly what ground stations / APIs command (MAVLink to 127.0.0.1:14550 and :14540, like "
                         "PX4 SITL): arm, takeoff, land, setpoints, missions")
@@ -240,7 +250,8 @@ def run(args: argparse.Namespace) -> int:
     vehicle_path = args.vehicle or (default_vehicle(cert_path) if cert_path else str(paths.DEFAULT_VEHICLE))
     try:
         setup = load_setup(vehicle_path, cert_path, args.policy)
-        reference = build_reference(args.setpoint, args.trajectory, setup.certificate, args.governor)
+        reference = build_reference(args.setpoint, args.trajectory, setup.certificate, args.governor,
+                                    trajectory_altitude_m=args.trajectory_altitude)
         home = _parse_home(args.home)
         declination, on_home = _declination(args, home)
         gcs_targets = _parse_targets(args.gcs_targets) if args.gcs else None

@@ -39,6 +39,23 @@ def test_trajectory_targets_the_next_sample_and_ends_at_the_last_waypoint():
     np.testing.assert_allclose(end.state[:3], TABLE6_WAYPOINTS_M[-1], atol=1e-9)
 
 
+def test_table6_at_an_altitude_is_the_same_path_moved_up():
+    low, high = ref.table6(lookahead_s=0.004), ref.table6(lookahead_s=0.004, altitude_m=2.0)
+    for t in (0.0, 3.0, 9.0, 30.0):
+        a, b = low.sample(t), high.sample(t)
+        np.testing.assert_allclose(b.state[:3], a.state[:3] + [0, 0, 2.0], atol=1e-12)
+        assert a.done == b.done
+
+
+def test_serve_builds_the_trajectory_at_its_altitude_and_refuses_one_for_a_setpoint():
+    from rossgc_mav.serve import StartupError, build_reference
+
+    r = build_reference(None, "table6", None, None, trajectory_altitude_m=1.5)
+    np.testing.assert_allclose(r.sample(0.0).state[:3], [0, 0, 1.5], atol=1e-6)
+    with pytest.raises(StartupError, match="carries its own height"):
+        build_reference("1,0,2,0", None, None, None, trajectory_altitude_m=1.5)
+
+
 def test_governor_holds_the_reference_for_a_stuck_vehicle(lyap):
     P, c = lyap
     gov = ref.Governor(P, c, fraction=0.5)
