@@ -13,13 +13,19 @@ Refuses to start (exit 2, one line naming the file and the problem) when the veh
 certificate or policy file is invalid, the certificate was made for another vehicle file or
 nominal gain, it says ``verified: false``, or the policy's Lipschitz bound exceeds the
 certificate's L (or the policy names another certificate). Without --policy it flies PD only.
+Exit status: 0 after a flight (to --duration or --wall-timeout, or stopped by Ctrl-C / SIGTERM
+between two steps: the simulator is disarmed and the log closed); 1 when no sensor data came or
+the simulator fell silent; 2 when it refused to start.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import signal
 import sys
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,6 +48,7 @@ from .vehicle import Vehicle, VehicleError, load_vehicle
 __all__ = ["FlightSetup", "StartupError", "add_arguments", "build_reference", "default_vehicle", "load_setup", "run"]
 
 EXIT_REFUSED = 2
+EXIT_NO_FLIGHT = 1  # no sensor data came, or the simulator fell silent
 DEFAULT_CERTIFICATE = paths.CERTIFICATES / "iris.json"
 DEFAULT_POLICY = paths.POLICIES / "iris.npz"
 SENSOR_PERIOD_S = 1.0 / 250.0  # lookahead of trajectory targets: one PX4-simulator sensor period
@@ -295,20 +302,41 @@ def run(args: argparse.Namespace) -> int:
     loop = ControlLoop(Controller(setup.model, setup.K, setup.policy), estimator, reference,
                        certificate=setup.certificate, log=log, log_raw=args.log_raw,
                        announce=announce, failsafe=supervisor)
+    print(f"rossgc serve: {args.sim}, {'real time' if args.no_lockstep else 'lockstep'}: waiting for the "
+          "simulator's sensor data (rossgc sitl, jMAVSim, Gazebo ...); Ctrl-C stops and disarms", flush=True)
+    stop = threading.Event()
     try:
-        summary = FlightService(link, loop, source=args.source,
-                                on_home=on_home and (lambda h: on_home(h, estimator, announce))).run(
-            args.duration, wall_timeout_s=args.wall_timeout)
-    except KeyboardInterrupt:
-        summary = None
+        with _stop_on_signals(stop):
+            summary = FlightService(link, loop, source=args.source,
+                                    on_home=on_home and (lambda h: on_home(h, estimator, announce))).run(
+                args.duration, wall_timeout_s=args.wall_timeout, stop=stop)
     finally:
         if log is not None:
             log.close()
         link.close()
-    if summary is not None:
-        print(f"rossgc serve: {summary.steps} steps, {summary.sim_time_s:.2f} s sensor time in "
-              f"{summary.wall_time_s:.2f} s; mode {summary.final_mode}; fallbacks {summary.fallbacks}; "
-              f"V<=c {'-' if math.isnan(summary.certified_fraction) else f'{100 * summary.certified_fraction:.1f}'} "
-              f"% of steps; drops {summary.link_drops or 0}; "
-              f"stopped by {summary.stopped_by}")
-    return 0
+    stopped_by = "signal" if summary.stopped_by == "stop" else summary.stopped_by
+    print(f"rossgc serve: {summary.steps} steps, {summary.sim_time_s:.2f} s sensor time in "
+          f"{summary.wall_time_s:.2f} s; mode {summary.final_mode}; fallbacks {summary.fallbacks}; "
+          f"V<=c {'-' if math.isnan(summary.certified_fraction) else f'{100 * summary.certified_fraction:.1f}'} "
+          f"% of steps; drops {summary.link_drops or 0}; stopped by {stopped_by}")
+    if summary.steps == 0:
+        print(f"rossgc serve: no sensor data from the simulator at {args.sim} in {summary.wall_time_s:.1f} s",
+              file=sys.stderr)
+        return EXIT_NO_FLIGHT
+    return EXIT_NO_FLIGHT if summary.stopped_by == "link silent" else 0
+
+
+@contextlib.contextmanager
+def _stop_on_signals(stop: threading.Event):
+    """SIGINT (Ctrl-C) and SIGTERM end the run between two steps (the service disarms the
+    simulator and closes the log) instead of interrupting a step; the old handlers come back after."""
+    signals = [signal.SIGINT, signal.SIGTERM]
+    if threading.current_thread() is not threading.main_thread():  # only the main thread may set handlers
+        yield
+        return
+    old = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in signals}
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)

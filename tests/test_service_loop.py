@@ -3,8 +3,10 @@ on real UDP, and the whole service against the built-in SITL (sim.px4_sim) in lo
 import json
 import math
 import socket
+import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -342,6 +344,37 @@ def test_serve_and_sitl_as_processes_in_lockstep(vehicle, model, tmp_path, spin_
     assert len(logged["/control"]) == 751
     est = np.array([m[1]["state"] for m in logged["/estimate"]])
     assert np.abs(est[-250:, 0:3]).max() < 0.2  # hovering at the origin setpoint
+
+
+def test_serve_stops_cleanly_on_sigint_and_fails_without_a_simulator(vehicle, model, tmp_path):
+    """Ctrl-C ends the run between steps: summary printed, log complete, exit 0. With no simulator
+    there it says so and exits 1."""
+    cert = make_certificate(vehicle, model, tmp_path / "cert.json")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    base = [sys.executable, "-m", "rossgc_mav.cli", "serve", "--sim", f"udpout:127.0.0.1:{port}",
+            "--vehicle", vehicle.source, "--certificate", str(cert)]
+    alone = subprocess.run([*base, "--wall-timeout", "1"], capture_output=True, text=True, timeout=120)
+    assert alone.returncode == 1 and "no sensor data from the simulator" in alone.stderr
+    sitl = subprocess.Popen([sys.executable, "-m", "rossgc_mav.cli", "sitl", "--vehicle", vehicle.source, "--udp",
+                             f"127.0.0.1:{port}", "--realtime"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    serve = subprocess.Popen([*base, "--realtime", "--log", str(tmp_path / "i.mcap")],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while "mag declination" not in (line := serve.stdout.readline()) and time.monotonic() < deadline:
+            assert line, "rossgc serve ended early"
+        time.sleep(1.0)  # flying
+        serve.send_signal(signal.SIGINT)
+        out, err = serve.communicate(timeout=30)
+    finally:
+        serve.kill()
+        sitl.terminate()
+        sitl.wait(timeout=30)
+    assert serve.returncode == 0, err
+    assert "stopped by signal" in out and "Traceback" not in err
+    assert len(read_log(tmp_path / "i.mcap")["/control"]) > 100  # the log was closed properly
 
 
 def test_service_keeps_hover_against_a_real_time_simulator(vehicle, model):
