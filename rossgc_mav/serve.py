@@ -330,10 +330,11 @@ def run(args: argparse.Namespace) -> int:
 def _stop_on_signals(stop: threading.Event):
     """SIGINT (Ctrl-C) and SIGTERM end the run between two steps (the service disarms the
     simulator and closes the log) instead of interrupting a step; the old handlers come back after."""
-    signals = [signal.SIGINT, signal.SIGTERM]
     if threading.current_thread() is not threading.main_thread():  # only the main thread may set handlers
         yield
         return
+    # an ignored SIGINT stays ignored (a background job of a shell), as Python itself does
+    signals = [sig for sig in (signal.SIGINT, signal.SIGTERM) if signal.getsignal(sig) is not signal.SIG_IGN]
     old = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in signals}
     try:
         yield
