@@ -184,9 +184,7 @@ def _trajectory_figure(state: dict) -> Figure:
             ax.plot(v[::every, 1], v[::every, 0], style, label=label)
     ax.invert_xaxis()  # west to the left of north, as on a map
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("y west [m]")
-    ax.set_ylabel("x north [m]")
-    ax.set_title("Trajectory (top view)")
+    ax.set(xlabel="y west [m]", ylabel="x north [m]", title="Trajectory (top view)")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best")
     return fig
@@ -203,9 +201,7 @@ def _lyapunov_figure(control: list[tuple[int, dict]], t0_ns: int) -> Figure:
     t_s, ratio = _series({"/control": control}, "/control", "V_over_c", t0_ns)
     ax.plot(*envelope(t_s, ratio[:, 0]), "k-", lw=1, label="V(s)/c")
     ax.axhline(1.0, color="tab:red", ls="--", lw=1, label="certified level V = c")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("V(s)/c [-]")
-    ax.set_title("Lyapunov value over the certified level, control mode shaded")
+    ax.set(xlabel="t [s]", ylabel="V(s)/c [-]", title="Lyapunov value over the certified level, control mode shaded")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="upper right")
     return fig

@@ -45,6 +45,12 @@ class Flight:
     def verdict(self, command):
         return self.step(command).verdicts[0]
 
+    def airborne(self, altitude_m, seconds):
+        """Arm, take off to altitude_m (None: the default) and fly seconds with perfect tracking."""
+        self.step(Arm())
+        self.step(Takeoff(altitude_m))
+        return self.fly(seconds)
+
 
 def test_arming_needs_healthy_estimator_and_valid_certificate():
     f = Flight(healthy=False)
@@ -108,18 +114,14 @@ def test_takeoff_altitude_parameter_and_range_check():
     v = f.verdict(SetParam("MIS_TAKEOFF_ALT", 500.0))
     assert not v.accepted and "MIS_TAKEOFF_ALT" in v.reason
     assert not f.verdict(SetParam("NO_SUCH", 1.0)).accepted
-    f.step(Arm())
-    f.step(Takeoff(None))
-    f.fly(12.0)
+    f.airborne(None, 12.0)
     assert f.out.reference[2] == pytest.approx(3.5, abs=1e-6)
 
 
 def test_land_descends_at_land_speed_and_disarms_on_ground():
     cfg = CommanderConfig()
     f = Flight()
-    f.step(Arm())
-    f.step(Takeoff(2.0))
-    f.fly(8.0)
+    f.airborne(2.0, 8.0)
     assert f.verdict(Land()).accepted
     outs = f.fly(2.0)
     z = np.array([o.reference[2] for o in outs])
@@ -137,9 +139,7 @@ def test_land_descends_at_land_speed_and_disarms_on_ground():
 def test_land_reference_ends_below_ground_for_firm_contact():
     cfg = CommanderConfig()
     f = Flight()
-    f.step(Arm())
-    f.step(Takeoff(1.0))
-    f.fly(6.0)
+    f.airborne(1.0, 6.0)
     f.step(Land())
     f.s = np.zeros(12)
     f.s[2] = 0.5  # hovering, never touching down
@@ -159,9 +159,7 @@ def test_auto_disarm_when_armed_on_the_ground_without_takeoff():
 
 def test_disarm_in_the_air_needs_force():
     f = Flight()
-    f.step(Arm())
-    f.step(Takeoff(2.0))
-    f.fly(8.0)
+    f.airborne(2.0, 8.0)
     v = f.verdict(Disarm())
     assert not v.accepted and "in the air" in v.reason and f.out.armed
     assert f.verdict(Disarm(force=True)).accepted and not f.out.armed
@@ -170,9 +168,7 @@ def test_disarm_in_the_air_needs_force():
 def test_offboard_needs_a_recent_setpoint_tracks_it_and_holds_when_it_stops():
     cfg = CommanderConfig()
     f = Flight()
-    f.step(Arm())
-    f.step(Takeoff(2.0))
-    f.fly(8.0)
+    f.airborne(2.0, 8.0)
     v = f.verdict(SetMode("OFFBOARD"))
     assert not v.accepted and "setpoint" in v.reason
     out = f.step(Setpoint((1.0, -1.0, 2.5), 0.3), SetMode("OFFBOARD"))
@@ -227,9 +223,7 @@ def test_mission_start_without_mission_and_mission_clear():
 
 def test_return_to_launch_goes_above_home_then_lands():
     f = Flight()
-    f.step(Arm())
-    f.step(Takeoff(2.0))
-    f.fly(8.0)
+    f.airborne(2.0, 8.0)
     f.step(Goto((4.0, 2.0, 3.0)))
     f.fly(15.0)
     np.testing.assert_allclose(f.out.reference[0:3], [4.0, 2.0, 3.0], atol=1e-6)

@@ -3,6 +3,7 @@ closed-loop model, over loopback UDP, the way a PX4 SITL user connects: udpin://
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 
 import numpy as np
@@ -34,9 +35,12 @@ async def _first(agen, timeout_s: float, pred=lambda x: True, what: str = "telem
         raise AssertionError(f"MAVSDK: no {what} within {timeout_s} s") from None
 
 
-async def _connect(sdk, port):
-    await sdk.add_any_connection(f"udpin://0.0.0.0:{port}")
-    return await asyncio.wait_for(sdk.first_autopilot(timeout_s=10), 15)
+@contextlib.asynccontextmanager
+async def _ground_station(port):
+    """A MAVSDK ground station listening on udpin://0.0.0.0:port: yields the first autopilot's System."""
+    async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
+        await sdk.add_any_connection(f"udpin://0.0.0.0:{port}")
+        yield await asyncio.wait_for(sdk.first_autopilot(timeout_s=10), 15)
 
 
 async def _second_health(tel):
@@ -53,8 +57,7 @@ def test_mavsdk_arms_takes_off_reports_position_and_lands(vehicle):
     port = free_udp_port()
     with Harness(vehicle, targets=[("127.0.0.1", port)]) as h:
         async def fly():
-            async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
-                system = await _connect(sdk, port)
+            async with _ground_station(port) as system:
                 tel, act = TelemetryAsync(system), ActionAsync(system)
                 health = await _second_health(tel)
                 assert health.is_armable and health.is_gyrometer_calibration_ok and health.is_local_position_ok
@@ -100,8 +103,7 @@ def test_mavsdk_arm_is_denied_with_reason_without_certificate(vehicle):
     port = free_udp_port()
     with Harness(vehicle, targets=[("127.0.0.1", port)], certificate_ok=False) as h:
         async def refuse():
-            async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
-                system = await _connect(sdk, port)
+            async with _ground_station(port) as system:
                 tel, act = TelemetryAsync(system), ActionAsync(system)
                 health = await _second_health(tel)
                 assert health.is_gyrometer_calibration_ok and not health.is_armable
@@ -133,8 +135,7 @@ def test_mavsdk_mission_upload_reaches_commander_and_downloads_back(vehicle):
                          float("nan"), 1.0, 1.0, float("nan"), float("nan"), MissionItem.VehicleAction.NONE)]
     with Harness(vehicle, targets=[("127.0.0.1", port)]) as h:
         async def roundtrip():
-            async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
-                system = await _connect(sdk, port)
+            async with _ground_station(port) as system:
                 mission = MissionAsync(system)
                 await asyncio.wait_for(mission.upload_mission(MissionPlan(items)), 20)
                 back = await asyncio.wait_for(mission.download_mission(), 20)
@@ -170,8 +171,7 @@ def test_mavsdk_offboard_position_setpoints_drive_the_reference(vehicle):
     port = free_udp_port()
     with Harness(vehicle, targets=[("127.0.0.1", port)]) as h:
         async def offboard():
-            async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
-                system = await _connect(sdk, port)
+            async with _ground_station(port) as system:
                 tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
                 await _second_health(tel)
                 await asyncio.wait_for(act.arm(), 10)

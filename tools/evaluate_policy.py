@@ -185,13 +185,7 @@ def plot(res, out: Path) -> list[Path]:
         ax[1, j].set_title("velocity [m/s]")
         ax[2, j].set_title("position error [m]")
         ax[2, j].set_xlabel("t [s]")
-        for a in ax[:, j]:
-            a.grid(True)
-            a.legend(loc="upper right", fontsize=7)
-    fig.tight_layout()
-    files.append(out / "step_response.png")
-    fig.savefig(files[-1], dpi=90)
-    plt.close(fig)
+    files.append(_save(fig, out / "step_response.png", legends=ax.ravel()))
     # Fig. 5: control inputs of each PD+NN controller in the step
     for c in names[1:]:
         run = res["step"][c][0]
@@ -202,10 +196,7 @@ def plot(res, out: Path) -> list[Path]:
             a.set_title(f"{c}: {title}")
             a.grid(True)
         ax[-1].set_xlabel("t [s]")
-        fig.tight_layout()
-        files.append(out / f"step_inputs_{c}.png")
-        fig.savefig(files[-1], dpi=90)
-        plt.close(fig)
+        files.append(_save(fig, out / f"step_inputs_{c}.png"))
     # Fig. 7: S-trajectory
     fig, ax = plt.subplots(4, len(names), figsize=(5 * len(names), 12), squeeze=False)
     for j, c in enumerate(names):
@@ -223,14 +214,21 @@ def plot(res, out: Path) -> list[Path]:
         for a, title in zip(ax[1:, j], ("position [m]", "velocity [m/s]", "position error [m]")):
             a.set_title(title)
             a.set_xlabel("t [s]")
-        for a in ax[:, j]:
-            a.grid(True)
-            a.legend(loc="upper right", fontsize=7)
-    fig.tight_layout()
-    files.append(out / "s_trajectory.png")
-    fig.savefig(files[-1], dpi=90)
-    plt.close(fig)
+    files.append(_save(fig, out / "s_trajectory.png", legends=ax.ravel()))
     return files
+
+
+def _save(fig, path: Path, legends=()) -> Path:
+    """Grid and a small legend on each of ``legends``, then tight layout, PNG at 90 dpi, closed."""
+    import matplotlib.pyplot as plt  # already loaded (Agg) by plot()
+
+    for a in legends:
+        a.grid(True)
+        a.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
 
 
 def _parse_policy(spec: str) -> tuple[str, Path]:
