@@ -11,7 +11,9 @@ lam advances with time at ``rate`` per second from the first sample on:
 
 A :class:`Governor` (reference governor) advances lam only as far as keeps
 V(estimate - reference) = s^T P s <= fraction * c, so the vehicle stays inside the certified set
-and the NN stays engaged on long moves; when the vehicle lags, the reference waits for it.
+and the NN stays engaged on long moves; when the vehicle lags, the reference waits for it. It
+looks along the path on two grids (vectorised: :meth:`PathReference.positions_at`) and stops
+before the first point that leaves the bound.
 """
 from __future__ import annotations
 
@@ -28,7 +30,7 @@ __all__ = ["GOVERNOR_FRACTION", "Governor", "PathReference", "ReferenceSample", 
            "trajectory"]
 
 GOVERNOR_FRACTION = 0.5  # keep V <= 0.5 c: margin below the monitor's re-engage level 0.8 c
-_BISECTIONS = 10
+_GRID = 32  # points per governor grid; two grids resolve (lam_next - lam) / 1024
 
 
 @dataclass(frozen=True)
@@ -49,26 +51,36 @@ class Governor:
         if not 0 < fraction <= 1 or not level > 0:
             raise ValueError(f"need level > 0 and fraction in (0, 1], found {level}, {fraction}")
         self.P, self.bound = P, float(level) * float(fraction)
+        self._P_pos = P[0:3, 0:3].copy()
 
     def V(self, estimate: np.ndarray, ref_state: np.ndarray) -> float:
         s = deviation(estimate, ref_state)
         return float(s @ self.P @ s)
 
-    def advance(self, lam: float, lam_next: float, state_at: Callable[[float], np.ndarray],
-                estimate: np.ndarray) -> float:
-        """Largest lam' in [lam, lam_next] (by bisection) with V(estimate - r(lam')) within the bound;
-        lam when even that is exceeded (the reference waits)."""
-        if self.V(estimate, state_at(lam_next)) <= self.bound:
-            return lam_next
-        if self.V(estimate, state_at(lam)) > self.bound:
+    def advance(self, lam: float, lam_next: float, path: "PathReference", estimate: np.ndarray) -> float:
+        """Largest lam' in [lam, lam_next] before the first point where V(estimate - r(lam')) exceeds
+        the bound, to (lam_next - lam) / 1024 (two grids of _GRID points); lam when V(r(lam)) already
+        exceeds it (the reference waits)."""
+        base = deviation(estimate, path.state_at(lam))
+        Pb = self.P @ base
+        V0 = float(base @ Pb)
+        if V0 > self.bound:
             return lam
+        p0 = path.state_at(lam)[0:3]
+        # r(l) moves only the position: s(l) = base - E (p(l) - p0), so V is a quadratic in p(l) - p0
+
+        def V_at(lams: np.ndarray) -> np.ndarray:
+            d = path.positions_at(lams) - p0
+            return V0 - 2.0 * (d @ Pb[0:3]) + ((d @ self._P_pos) * d).sum(axis=1)
+
         lo, hi = lam, lam_next
-        for _ in range(_BISECTIONS):
-            mid = 0.5 * (lo + hi)
-            if self.V(estimate, state_at(mid)) <= self.bound:
-                lo = mid
-            else:
-                hi = mid
+        for _ in range(2):
+            grid = np.linspace(lo, hi, _GRID + 1)[1:]
+            over = np.nonzero(V_at(grid) > self.bound)[0]
+            if over.size == 0:  # (the first grid) the whole step stays inside
+                return float(hi)
+            k = int(over[0])
+            lo, hi = (lo if k == 0 else float(grid[k - 1])), float(grid[k])
         return lo
 
 
@@ -82,13 +94,17 @@ class PathReference:
     rate : lam per second when ungoverned (1 for a trajectory's time, a speed [m/s] for a line).
     yaw_rad : reference yaw [rad].
     governor : optional :class:`Governor`.
+    positions_at : (k,) lams -> (k, 3) positions, the same path vectorised (for the governor);
+        None: position_at at each lam.
     """
 
     def __init__(self, position_at: Callable[[float], np.ndarray], lam_end: float, rate: float,
-                 yaw_rad: float = 0.0, governor: Governor | None = None):
+                 yaw_rad: float = 0.0, governor: Governor | None = None,
+                 positions_at: Callable[[np.ndarray], np.ndarray] | None = None):
         if not lam_end >= 0 or not rate > 0:
             raise ValueError(f"need lam_end >= 0 and rate > 0, found {lam_end}, {rate}")
         self._pos, self.lam_end, self.rate, self.governor = position_at, float(lam_end), float(rate), governor
+        self._pos_many = positions_at
         self.yaw_rad = float(yaw_rad)
         self.lam = 0.0
         self._t_prev: float | None = None
@@ -99,13 +115,20 @@ class PathReference:
         s[5] = self.yaw_rad
         return s
 
+    def positions_at(self, lams: np.ndarray) -> np.ndarray:
+        """(k, 3) positions [m] at the path parameters lams (k,), clamped to [0, lam_end]."""
+        lams = np.clip(np.asarray(lams, dtype=float), 0.0, self.lam_end)
+        if self._pos_many is None:
+            return np.array([self._pos(float(x)) for x in lams]).reshape(-1, 3)
+        return self._pos_many(lams)
+
     def sample(self, t_s: float, estimate: np.ndarray | None = None) -> ReferenceSample:
         """Reference at time t_s [s]; the governor (if any) needs the state estimate (12,)."""
         dt = 0.0 if self._t_prev is None else max(0.0, t_s - self._t_prev)
         self._t_prev = t_s
         nxt = min(self.lam + self.rate * dt, self.lam_end)
         if self.governor is not None and estimate is not None and np.all(np.isfinite(estimate)):
-            self.lam = self.governor.advance(self.lam, nxt, self.state_at, estimate)
+            self.lam = self.governor.advance(self.lam, nxt, self, estimate)
         elif self.governor is None:
             self.lam = nxt
         return ReferenceSample(t_s=float(t_s), state=self.state_at(self.lam), lam=self.lam,
@@ -134,7 +157,7 @@ def line(start_m, target_m, speed_m_s: float, yaw_rad: float = 0.0,
     length = float(np.linalg.norm(b - a))
     u = (b - a) / length if length > 0 else np.zeros(3)
     return PathReference(lambda lam: a + lam * u, lam_end=length, rate=speed_m_s, yaw_rad=yaw_rad,
-                         governor=governor)
+                         governor=governor, positions_at=lambda lams: a + lams[:, None] * u)
 
 
 class _LineFromHere(PathReference):
@@ -149,6 +172,7 @@ class _LineFromHere(PathReference):
             self.lam_end = float(np.linalg.norm(b - a))
             u = (b - a) / self.lam_end if self.lam_end > 0 else np.zeros(3)
             self._pos = lambda lam: a + lam * u
+            self._pos_many = lambda lams: a + lams[:, None] * u
             self.lam, self._t_prev = 0.0, t_s
         return super().sample(t_s, estimate)
 
@@ -160,7 +184,8 @@ def trajectory(traj: Trajectory, lookahead_s: float, yaw_rad: float = 0.0,
     t0, T = float(traj.times_s[0]), traj.duration_s
     off = _vec3(offset_m, "trajectory offset")
     return PathReference(lambda lam: traj.derivative(t0 + lam + lookahead_s, 0) + off, lam_end=T, rate=1.0,
-                         yaw_rad=yaw_rad, governor=governor)
+                         yaw_rad=yaw_rad, governor=governor,
+                         positions_at=lambda lams: traj.positions(t0 + lams + lookahead_s) + off)
 
 
 def table6(lookahead_s: float, governor: Governor | None = None, altitude_m: float = 0.0) -> PathReference:

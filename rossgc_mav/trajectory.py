@@ -70,6 +70,13 @@ class Trajectory:
         j = min(max(int(np.searchsorted(self.times_s, t, side="right")) - 1, 0), len(self.coeffs) - 1)
         return self.coeffs[j] @ _basis(t - self.times_s[j], d)
 
+    def positions(self, t_s) -> np.ndarray:
+        """(k, 3) positions [m] at the k times t_s (clamped to the ends): :meth:`derivative` (d = 0)
+        for many times in one vectorised call."""
+        t = np.clip(np.asarray(t_s, dtype=float), self.times_s[0], self.times_s[-1])
+        j = np.clip(np.searchsorted(self.times_s, t, side="right") - 1, 0, len(self.coeffs) - 1)
+        return np.einsum("kan,kn->ka", self.coeffs[j], (t - self.times_s[j])[:, None] ** np.arange(_NC))
+
     def sample(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(position [m], velocity [m/s], acceleration [m/s^2]), each (3,), at t_s.
         Before the start / after the end the vehicle is at rest at the first / last waypoint."""

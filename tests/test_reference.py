@@ -56,6 +56,26 @@ def test_serve_builds_the_trajectory_at_its_altitude_and_refuses_one_for_a_setpo
         build_reference("1,0,2,0", None, None, None, trajectory_altitude_m=1.5)
 
 
+def test_governor_stops_before_the_first_exit_of_the_bound(lyap):
+    """A path that leaves the bound and comes back inside: the governor stops before the first exit
+    (within its resolution), never beyond it, whatever lies further on."""
+    P, c = lyap
+    gov = ref.Governor(P, c, fraction=0.5)
+    out_and_back = lambda lam: np.array([0.5 * np.sin(np.pi * lam), 0.0, 0.0])  # noqa: E731
+    path = ref.PathReference(out_and_back, lam_end=1.0, rate=1.0, governor=gov)
+    est = np.zeros(12)
+    lams = np.linspace(0.0, 1.0, 100001)
+    V = np.array([gov.V(est, path.state_at(x)) for x in lams[::10]])
+    assert V.max() > gov.bound and V[-1] <= gov.bound  # out, and back inside at the end
+    first_exit = lams[::10][np.argmax(V > gov.bound)]
+    got = gov.advance(0.0, 1.0, path, est)
+    assert got < first_exit and first_exit - got <= 1.0 / 1024 + 1e-3
+    assert gov.V(est, path.state_at(got)) <= gov.bound
+    # the vectorised positions (none given here: position_at per point) agree with state_at
+    np.testing.assert_allclose(path.positions_at(np.array([0.0, 0.25, 2.0])),
+                               [path.state_at(x)[:3] for x in (0.0, 0.25, 1.0)], atol=1e-15)
+
+
 def test_governor_holds_the_reference_for_a_stuck_vehicle(lyap):
     P, c = lyap
     gov = ref.Governor(P, c, fraction=0.5)

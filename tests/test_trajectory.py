@@ -93,3 +93,8 @@ def test_two_waypoints_and_bad_input():
         min_snap(TABLE6_WAYPOINTS_M[:, :2], TABLE6_TIMES_S)
     with pytest.raises(ValueError, match="times_s must have shape"):
         min_snap(TABLE6_WAYPOINTS_M, TABLE6_TIMES_S[:3])
+
+
+def test_vectorised_positions_match_the_scalar_derivative(traj):
+    t = np.concatenate([[-1.0, 0.0, 5.0, 18.0, 30.0], np.random.default_rng(0).uniform(0, 18, 200)])
+    np.testing.assert_allclose(traj.positions(t), [traj.derivative(x, 0) for x in t], rtol=0, atol=1e-12)
