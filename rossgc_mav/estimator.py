@@ -12,7 +12,7 @@ Two filters share one interface (``on_imu``, ``on_gps``, ``on_state``, ``estimat
     that a sample carries at most one update (GPS, baro or mag): a bounded step time.
     filterpy's KalmanFilter holds the error covariance; the 6-D GPS update is filterpy's
     Joseph-form ``update`` (its functional form: the object's method also deep-copies z and keeps
-    prior/posterior copies, 2.5x the cost on the 10 Hz fix), the scalar baro and mag updates a
+    prior/posterior copies, most of the cost of the 10 Hz fix), the scalar baro and mag updates a
     compiled Joseph form; the error is injected and reset after each update. The IMU-rate step
     (nominal state and P <- F P F^T + Q) is one compiled kernel, :func:`_ins_propagate`: it runs
     every sample. GPS fixes beyond the innovation gate are rejected; after 2 x max_rejections in

@@ -61,12 +61,13 @@ class Governor:
         """Largest lam' in [lam, lam_next] before the first point where V(estimate - r(lam')) exceeds
         the bound, to (lam_next - lam) / 1024 (two grids of _GRID points); lam when V(r(lam)) already
         exceeds it (the reference waits)."""
-        base = deviation(estimate, path.state_at(lam))
+        r0 = path.state_at(lam)
+        base = deviation(estimate, r0)
         Pb = self.P @ base
         V0 = float(base @ Pb)
         if V0 > self.bound:
             return lam
-        p0 = path.state_at(lam)[0:3]
+        p0 = r0[0:3]
         # r(l) moves only the position: s(l) = base - E (p(l) - p0), so V is a quadratic in p(l) - p0
 
         def V_at(lams: np.ndarray) -> np.ndarray:
@@ -156,8 +157,13 @@ def line(start_m, target_m, speed_m_s: float, yaw_rad: float = 0.0,
     a = _vec3(start_m, "line start")
     length = float(np.linalg.norm(b - a))
     u = (b - a) / length if length > 0 else np.zeros(3)
-    return PathReference(lambda lam: a + lam * u, lam_end=length, rate=speed_m_s, yaw_rad=yaw_rad,
-                         governor=governor, positions_at=lambda lams: a + lams[:, None] * u)
+    one, many = _straight(a, u)
+    return PathReference(one, lam_end=length, rate=speed_m_s, yaw_rad=yaw_rad, governor=governor, positions_at=many)
+
+
+def _straight(a: np.ndarray, u: np.ndarray):
+    """(lam -> a + lam u, lams (k,) -> the same (k, 3)): a straight path, one point and many."""
+    return (lambda lam: a + lam * u), (lambda lams: a + lams[:, None] * u)
 
 
 class _LineFromHere(PathReference):
@@ -171,8 +177,7 @@ class _LineFromHere(PathReference):
             a, b = np.array(estimate[0:3], dtype=float), self._target
             self.lam_end = float(np.linalg.norm(b - a))
             u = (b - a) / self.lam_end if self.lam_end > 0 else np.zeros(3)
-            self._pos = lambda lam: a + lam * u
-            self._pos_many = lambda lams: a + lams[:, None] * u
+            self._pos, self._pos_many = _straight(a, u)
             self.lam, self._t_prev = 0.0, t_s
         return super().sample(t_s, estimate)
 

@@ -368,16 +368,17 @@ def bench_lockstep_breakdown(vehicle_path: str, cert, policy, seconds: float, sp
     run (each wrapped call adds well under a microsecond). service_* stages are exclusive:
     receive+parse = poll - wait - decode; loop_rest = what the service's run loop adds.
     sitl_wait is the SITL waiting for the answer (the service's turn and both hops)."""
+    rate_hz = 250.0
     clock = _StageClock()
     _time_service_stages(clock)
     try:
-        r = bench_sitl(vehicle_path, cert, policy, lockstep=True, sensor_rate_hz=250.0, seconds=seconds,
+        r = bench_sitl(vehicle_path, cert, policy, lockstep=True, sensor_rate_hz=rate_hz, seconds=seconds,
                        sim_spin_s=spin_s, service_spin_s=spin_s, clock=clock)
     finally:
         clock.restore()
     n, svc, sitl = r["steps"] - 1, clock.ns, r["sitl_stages_ns"]
     us = {k: v / n / 1e3 for k, v in svc.items()}
-    cycle = 4000.0 / r["speed_x"]
+    cycle = 1e6 / rate_hz / r["speed_x"]  # wall us per sensor period
     out = {"cycle_us": cycle, "service_wait_us": us["wait"],
            "service_receive_parse_us": us["poll"] - us["wait"] - us["decode to paper frame"],
            "service_decode_us": us["decode to paper frame"], "service_estimator_imu_us": us["estimator (IMU sample)"],
