@@ -4,7 +4,8 @@ pygeomag, whose coefficient files ship with it: nothing is fetched).
 PX4 looks its declination up in a table made from the same model; the service does the same at
 its home position (``rossgc serve`` without ``--mag-declination-deg``), and the built-in SITL's
 default field is the model's field at its home, so the two agree out of the box. jMAVSim's fixed
-field (0.21523, 0.00771, -0.42741) gauss has 2.05 deg of declination: pass that to fly it exactly.
+field has about 2.7 deg of declination (2.75 measured at rest against the real program, where the WMM
+gives 3.67 deg at PX4's home): pass ``--mag-declination-deg 2.7`` to fly it.
 """
 from __future__ import annotations
 

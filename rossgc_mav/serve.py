@@ -232,7 +232,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--home", default=None, help="geodetic origin lat,lon,alt (default: the first fix)")
     p.add_argument("--mag-declination-deg", type=float, default=None,
                    help="magnetic declination [deg], east positive (default: the World Magnetic Model at --home, "
-                        "else at the first GPS fix; jMAVSim's fixed field: 2.05)")
+                        "else at the first GPS fix; jMAVSim's fixed field: about 2.7)")
     p.add_argument("--no-lockstep", "--realtime", dest="no_lockstep", action="store_true",
                    help="do not set the lockstep flag: for a simulator running in real time "
                         "(--realtime: the name rossgc sitl uses)")

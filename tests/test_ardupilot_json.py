@@ -432,3 +432,22 @@ def test_sitl_cli_runs_the_json_backend(tmp_path):
     assert f"ArduPilot JSON backend on udp 127.0.0.1:{port}" in out
     assert any(ln.startswith("t=") and "at 1200 Hz" in ln for ln in out.splitlines()), out
     assert cli.main(["sitl", "--ardupilot-json", f"127.0.0.1:{port}", "--realtime"]) == 2
+
+
+def test_shipped_parameter_files_read_as_ardupilot_reads_them():
+    """ArduPilot reads a parameter file in 100-byte chunks; a longer line's tail becomes a bogus
+    parameter name. Every shipped .parm line must be shorter, and every non-comment line one
+    NAME VALUE pair with an ArduPilot-style name (upper case, at most 16 characters)."""
+    import re
+    files = sorted(VEHICLES.glob("*.parm"))
+    assert files, "no .parm files shipped"
+    for f in files:
+        for n, line in enumerate(f.read_bytes().splitlines(), 1):
+            assert len(line) < 100, f"{f.name}:{n} is {len(line)} bytes"
+            text = line.decode("ascii").split("#", 1)[0].split()
+            if text:
+                assert len(text) == 2 and re.fullmatch(r"[A-Z][A-Z0-9_]{0,15}", text[0]), f"{f.name}:{n}: {line!r}"
+                float(text[1])
+    hover = [line.split()[1] for line in (VEHICLES / "iris-ardupilot.parm").read_text().splitlines()
+             if line.startswith("MOT_THST_HOVER")]
+    assert len(hover) == 1 and 0.2 < float(hover[0]) < 0.8

@@ -38,15 +38,28 @@ def test_gps_dropout_triggers_failsafe_and_the_vehicle_stays_safe():
     stop = threading.Event()
     th = threading.Thread(target=lambda: FlightService(link, loop).run(wall_timeout_s=60, stop=stop), daemon=True)
     th.start()
+
+    def sensor_time_s():
+        return loop.history[-1].t_s if loop.history else 0.0
+
+    def fly_until(done, what):
+        """Wait on the simulator's clock (the service's sensor time); wall clock only guards a hang."""
+        hang_guard = time.monotonic() + 60
+        while not done():
+            assert th.is_alive() and time.monotonic() < hang_guard, f"{what}: at t={sensor_time_s():.2f} s"
+            time.sleep(0.01)
+
     try:
-        t_end = time.monotonic() + 30
-        while time.monotonic() < t_end and (not loop.history or loop.history[-1].t_s < 3.0):
-            time.sleep(0.05)
-        assert loop.history and loop.history[-1].t_s >= 3.0, "service did not fly 3 s"
-        # 1.5 s of wall clock without GPS: 1.5-8 s of sensor time at this machine's lockstep speed,
-        # past the estimator's 0.5 s GPS limit and shorter than the 5 s failsafe hover
-        proxy.drop_type("to_client", mav.MAVLINK_MSG_ID_HIL_GPS, 1.5)
-        time.sleep(5.0)
+        fly_until(lambda: sensor_time_s() >= 3.0, "service did not fly 3 s")
+        # 1.5 s of sensor time without GPS: past the estimator's 0.5 s GPS limit and shorter than
+        # the 5 s failsafe hover
+        t_drop = sensor_time_s()
+        proxy.drop_type("to_client", mav.MAVLINK_MSG_ID_HIL_GPS, 3600.0)
+        fly_until(lambda: sensor_time_s() >= t_drop + 1.5, "GPS dropout")
+        proxy.clear("to_client")
+        t_back = sensor_time_s()
+        fly_until(lambda: any("resum" in t.lower() for _, t, _ in loop.events) or sensor_time_s() >= t_back + 3.0,
+                  "after GPS returned")
     finally:
         stop.set()
         th.join(10)

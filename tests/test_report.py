@@ -104,7 +104,8 @@ def test_lyapunov_plot_shades_each_mode_run_in_its_colour(flight):
         spans.append((round(xs.min(), 6), round(xs.max(), 6), patch.get_gid(), patch.get_facecolor()[:3]))
     runs = mode_intervals(log["/control"], T0_NS)
     assert [(a, b, g) for a, b, g, _ in spans] == [(round(a, 6), round(b, 6), f"mode:{m}") for a, b, m in runs]
-    assert [c for *_, c in spans] == pytest.approx([to_rgb(MODE_COLORS[m]) for *_, m in runs])
+    np.testing.assert_allclose(np.array([c for *_, c in spans], dtype=float),
+                               np.array([to_rgb(MODE_COLORS[m]) for *_, m in runs], dtype=float), atol=1e-9)
 
 
 def test_plots_without_truth_or_control(tmp_path):

@@ -7,7 +7,7 @@ from rossgc_mav.geodetic import PX4_SITL_ORIGIN
 from sim.plant import Plant
 from sim.sensors import FIELDS_UPDATED_ALL, SensorModel, SensorNoise, pressure_hPa_at
 
-FIELD_NED = np.array([0.21523, 0.00771, 0.42741])  # jMAVSim's fixed field
+FIELD_NED = np.array([0.21523, 0.00771, 0.42741])  # a fixed test field [gauss, NED]
 
 
 def _truth(vehicle, state, thrusts=None):
