@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rossgc_mav.model import QuadModel
+from rossgc_mav.core.model import QuadModel
 
 from .interval import Interval, IntervalOps, NumpyOps
 

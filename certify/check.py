@@ -1,5 +1,5 @@
 """Independent check of a certificate. Shares no code with the LMI path (bounds.py, lmi.py,
-search.py); it uses only the model (rossgc_mav.model) and the certificate's numbers.
+search.py); it uses only the model (rossgc_mav.core.model) and the certificate's numbers.
 
 (a) eq. (9) re-assembled in the paper's own (uncentred) form from P and the stored multipliers
     and sector bounds, tested for negative definiteness; the stored sector bounds themselves
@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rossgc_mav.certificate import Certificate
-from rossgc_mav.model import QuadModel
-from rossgc_mav.vehicle import Vehicle
+from rossgc_mav.artifacts.certificate import Certificate
+from rossgc_mav.core.model import QuadModel
+from rossgc_mav.core.vehicle import Vehicle
 
 __all__ = ["CheckReport", "check_certificate", "eq9_matrix", "linear_counterexample"]
 

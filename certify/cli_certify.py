@@ -7,9 +7,9 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from rossgc_mav.model import nominal_gain
-from rossgc_mav.paths import DEFAULT_VEHICLE
-from rossgc_mav.vehicle import VehicleError, load_vehicle
+from rossgc_mav.core.model import nominal_gain
+from rossgc_mav.core.paths import DEFAULT_VEHICLE
+from rossgc_mav.core.vehicle import VehicleError, load_vehicle
 
 from .lmi import NN_QCS, QC_VARIANTS
 from .pipeline import certify

@@ -7,8 +7,8 @@ import sys
 
 import numpy as np
 
-from rossgc_mav.certificate import CertificateError, load_certificate
-from rossgc_mav.vehicle import VehicleError, load_vehicle
+from rossgc_mav.artifacts.certificate import CertificateError, load_certificate
+from rossgc_mav.core.vehicle import VehicleError, load_vehicle
 
 from .check import check_certificate
 

@@ -10,8 +10,8 @@ import json
 import sys
 import time
 
-from rossgc_mav.certificate import CertificateError, load_certificate
-from rossgc_mav.policy import PolicyError, check_against_certificate, load_policy
+from rossgc_mav.artifacts.certificate import CertificateError, load_certificate
+from rossgc_mav.artifacts.policy import PolicyError, check_against_certificate, load_policy
 
 from .lipschitz import (LipschitzError, eclipse_fast, inf_norm_product, sampled_lower_bound, solve_lipsdp_neuron,
                         spectral_product)

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rossgc_mav.model import QuadModel
-from rossgc_mav.vehicle import Vehicle, load_vehicle
+from rossgc_mav.core.model import QuadModel
+from rossgc_mav.core.vehicle import Vehicle, load_vehicle
 
 from .gains import lqr_gain
 from .search import SearchConfig, feasibility

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solve_continuous_are
 
-from rossgc_mav.model import QuadModel
+from rossgc_mav.core.model import QuadModel
 
 __all__ = ["lqr_gain"]
 

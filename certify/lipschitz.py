@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 import scipy.linalg as sla
 
-from rossgc_mav.policy import forward, local_jacobian
+from rossgc_mav.artifacts.policy import forward, local_jacobian
 
 __all__ = ["LipSDPResult", "LipschitzError", "eclipse_fast", "inf_norm_product", "lipsdp_neuron",
            "sampled_lower_bound", "solve_lipsdp_neuron", "spectral_product"]

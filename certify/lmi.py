@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import cvxpy as cp
 import numpy as np
 
-from rossgc_mav.model import QuadModel
+from rossgc_mav.core.model import QuadModel
 
 from .bounds import SectorBounds
 

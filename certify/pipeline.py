@@ -6,9 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rossgc_mav.certificate import Certificate
-from rossgc_mav.model import QuadModel
-from rossgc_mav.vehicle import Vehicle
+from rossgc_mav.artifacts.certificate import Certificate
+from rossgc_mav.core.model import QuadModel
+from rossgc_mav.core.vehicle import Vehicle
 
 from .check import CheckReport, check_certificate
 from .lmi import solve_lmi_shaped

@@ -13,7 +13,7 @@ from typing import Callable
 
 import numpy as np
 
-from rossgc_mav.model import QuadModel
+from rossgc_mav.core.model import QuadModel
 
 from .bounds import SectorBounds, sampled_bounds, sound_bounds
 from .lmi import LmiResult, assemble, solve_lmi

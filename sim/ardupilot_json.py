@@ -33,9 +33,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rossgc_mav import frames
-from rossgc_mav.ardupilot_link import DEFAULT_PORT, PWM_FULL_US, PWM_OFF_US, unpack_servo
-from rossgc_mav.vehicle import Vehicle
+from rossgc_mav.core import frames
+from rossgc_mav.links.ardupilot import DEFAULT_PORT, PWM_FULL_US, PWM_OFF_US, unpack_servo
+from rossgc_mav.core.vehicle import Vehicle
 
 from .plant import AlphaSpec, Plant, TruthState
 from .sensors import SensorModel, SensorNoise

@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
-from rossgc_mav.paths import DEFAULT_VEHICLE
-from rossgc_mav.vehicle import N_STATE, Vehicle, load_vehicle
+from rossgc_mav.core.paths import DEFAULT_VEHICLE
+from rossgc_mav.core.vehicle import N_STATE, Vehicle, load_vehicle
 
 from .env import EPISODE_STEPS, HoverTask, reward
 

@@ -14,9 +14,9 @@ import time
 
 from pymavlink import mavutil
 
-from rossgc_mav.controller import command_from_thrust
-from rossgc_mav.paths import DEFAULT_VEHICLE
-from rossgc_mav.vehicle import load_vehicle
+from rossgc_mav.flight.controller import command_from_thrust
+from rossgc_mav.core.paths import DEFAULT_VEHICLE
+from rossgc_mav.core.vehicle import load_vehicle
 
 from .plant import AlphaSpec
 from .px4_sim import Px4Sim

@@ -20,9 +20,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.wrappers import TimeLimit
 
-from rossgc_mav.model import QuadModel, nominal_gain
-from rossgc_mav.paths import DEFAULT_VEHICLE
-from rossgc_mav.vehicle import N_INPUT, N_STATE, Vehicle, load_vehicle
+from rossgc_mav.core.model import QuadModel, nominal_gain
+from rossgc_mav.core.paths import DEFAULT_VEHICLE
+from rossgc_mav.core.vehicle import N_INPUT, N_STATE, Vehicle, load_vehicle
 
 __all__ = ["HoverTask", "QuadHoverEnv", "make_env", "reward", "SAFETY_BOX", "DT_S", "EPISODE_STEPS",
            "ACTION_SCALE_N", "REF_RADIUS_M", "NEAR_THRESHOLD_M"]

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from rossgc_mav.controller import thrust_from_command
-from rossgc_mav.model import QuadModel, eq10
-from rossgc_mav.vehicle import N_INPUT, N_STATE, Vehicle
+from rossgc_mav.flight.controller import thrust_from_command
+from rossgc_mav.core.model import QuadModel, eq10
+from rossgc_mav.core.vehicle import N_INPUT, N_STATE, Vehicle
 
 __all__ = ["AlphaSpec", "Plant", "TruthLog", "TruthState", "MIN_PHYSICS_RATE_HZ"]
 

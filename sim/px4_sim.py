@@ -35,9 +35,9 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from rossgc_mav.geodetic import PX4_SITL_ORIGIN, GeoOrigin
-from rossgc_mav.polling import wait_readable
-from rossgc_mav.vehicle import Vehicle
+from rossgc_mav.core.geodetic import PX4_SITL_ORIGIN, GeoOrigin
+from rossgc_mav.links.polling import wait_readable
+from rossgc_mav.core.vehicle import Vehicle
 
 from .plant import AlphaSpec, Plant, TruthLog, TruthState
 from .sensors import SensorModel, SensorNoise

@@ -12,8 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rossgc_mav import frames, geomag
-from rossgc_mav.geodetic import PX4_SITL_ORIGIN, GeoOrigin
+from rossgc_mav.core import frames
+from rossgc_mav.core import geomag
+from rossgc_mav.core.geodetic import PX4_SITL_ORIGIN, GeoOrigin
 
 from .plant import TruthState
 

@@ -6,9 +6,9 @@ import argparse
 import logging
 import time
 
-from rossgc_mav.paths import DEFAULT_VEHICLE
-from rossgc_mav.polling import default_spin_s
-from rossgc_mav.vehicle import VehicleError, load_vehicle
+from rossgc_mav.core.paths import DEFAULT_VEHICLE
+from rossgc_mav.links.polling import default_spin_s
+from rossgc_mav.core.vehicle import VehicleError, load_vehicle
 
 from .ardupilot_json import ArduPilotJsonSim
 from .plant import AlphaSpec

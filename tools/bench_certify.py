@@ -12,9 +12,9 @@ import numpy as np
 from certify.bounds import box_from_groups, sound_bounds
 from certify.lmi import assemble, solve_lmi
 from certify.search import SearchConfig, search
-from rossgc_mav.model import QuadModel, nominal_gain
-from rossgc_mav.paths import VEHICLES
-from rossgc_mav.vehicle import load_vehicle
+from rossgc_mav.core.model import QuadModel, nominal_gain
+from rossgc_mav.core.paths import VEHICLES
+from rossgc_mav.core.vehicle import load_vehicle
 
 
 def _best(f, repeat):

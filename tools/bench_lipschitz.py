@@ -18,8 +18,8 @@ import time
 import numpy as np
 
 from certify.lipschitz import eclipse_fast, sampled_lower_bound, solve_lipsdp_neuron
-from rossgc_mav.paths import POLICIES
-from rossgc_mav.policy import PolicyError, load_policy
+from rossgc_mav.core.paths import POLICIES
+from rossgc_mav.artifacts.policy import PolicyError, load_policy
 
 ACTOR = (12, 64, 64, 64, 64, 64, 4)
 

@@ -31,7 +31,7 @@
    spin      the same for a loop that never sleeps: gaps in which the process was not run at all
              (longer than 2 ms: a period missed by any code, however fast).
 
-Without the shipped certificate/policy it builds stand-ins (:func:`standin_certificate`,
+Without the shipped certificate/policy it builds stand-ins (``rossgc_mav.artifacts.standins``,
 :func:`standin_policy`; the tests use them too): P of the linearised PD loop, a small random
 ReLU net of l2 gain 0.3. The timings depend on the machine and its load: report the machine.
 """
@@ -50,52 +50,17 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy.linalg import solve_continuous_lyapunov
 
-from rossgc_mav import paths
-from rossgc_mav import reference as refmod
-from rossgc_mav.certificate import Certificate, file_sha256, load_certificate
-from rossgc_mav.controller import Controller
-from rossgc_mav.estimator import make_estimator
-from rossgc_mav.model import QuadModel, nominal_gain
-from rossgc_mav.policy import load_policy, save_policy, zero_output_at_origin
-from rossgc_mav.polling import default_spin_s, wait_readable
-from rossgc_mav.vehicle import Vehicle, load_vehicle
-
-__all__ = ["standin_certificate", "standin_policy"]
-
-
-def standin_certificate(vehicle: Vehicle, path, *, level_pos_m: float = 0.5, L: float = 1.0, verified: bool = True,
-                        sha: str | None = None) -> Path:
-    """A certificate file with the real schema for the linearised PD loop: P from
-    A_K^T P + P A_K = -I, level = V of a level_pos_m offset in x. Not a ROSS-GC proof."""
-    model = QuadModel.from_vehicle(vehicle)
-    K = nominal_gain(vehicle)
-    A_K, _ = model.closed_loop_linear(K)
-    P = solve_continuous_lyapunov(A_K.T, -np.eye(12))
-    P = 0.5 * (P + P.T)
-    e = np.zeros(12)
-    e[0] = level_pos_m
-    box = vehicle.S0_box
-    Certificate(vehicle={"sha256": sha or vehicle.sha256}, nominal_gain=K,
-                alpha_lower=np.array(vehicle.alpha_lower), alpha_upper=np.array(vehicle.alpha_upper),
-                box_lower=-box, box_upper=box, lipschitz_bound=L, P=P, level=float(e @ P @ e), qc_variant="stand-in",
-                bounds_method="stand-in", solver="scipy-lyapunov", lmi_margin=0.0,
-                assumptions="stand-in for tests and benchmarks", verified=verified).save(path)
-    return Path(path)
-
-
-def standin_policy(path, certificate_path, *, gain: float = 0.3, seed: int = 0, hidden: int = 64) -> Path:
-    """A random 12-hidden-hidden-4 ReLU net, pi(0) = 0, l2 gain <= gain (product of spectral norms),
-    naming certificate_path."""
-    rng = np.random.default_rng(seed)
-    Ws = [rng.normal(size=(hidden, 12)), rng.normal(size=(hidden, hidden)), rng.normal(size=(4, hidden))]
-    Ws[-1] *= gain / np.prod([np.linalg.norm(W, 2) for W in Ws])
-    bs = zero_output_at_origin(Ws, [rng.normal(size=hidden) * 0.1, rng.normal(size=hidden) * 0.1, np.zeros(4)])
-    save_policy(path, Ws, bs, lipschitz_lipsdp=gain, lipschitz_inf_product=gain, scale=1.0,
-                certificate_sha256=file_sha256(certificate_path))
-    return Path(path)
-
+from rossgc_mav.core import paths
+from rossgc_mav.flight import reference as refmod
+from rossgc_mav.artifacts.certificate import load_certificate
+from rossgc_mav.artifacts.standins import standin_certificate, standin_policy
+from rossgc_mav.flight.controller import Controller
+from rossgc_mav.flight.estimation.estimators import make_estimator
+from rossgc_mav.core.model import QuadModel, nominal_gain
+from rossgc_mav.artifacts.policy import load_policy
+from rossgc_mav.links.polling import default_spin_s, wait_readable
+from rossgc_mav.core.vehicle import load_vehicle
 
 def _estimator(vehicle):
     """The INS EKF told the built-in SITL's magnetic declination (its default earth field)."""
@@ -107,7 +72,7 @@ def _estimator(vehicle):
 
 def _hover_loop(vehicle, cert, policy):
     """The benchmarked ControlLoop: INS EKF, hover setpoint at the origin, the NN under the monitor."""
-    from rossgc_mav.service import ControlLoop
+    from rossgc_mav.flight.service import ControlLoop
 
     return ControlLoop(Controller(QuadModel.from_vehicle(vehicle), nominal_gain(vehicle), policy),
                        _estimator(vehicle), refmod.setpoint([0, 0, 0]), certificate=cert)
@@ -118,8 +83,8 @@ def _recorded_stream(vehicle, seconds: float):
     """[(kind, measurement)] of a hovering SITL, decoded by the link's decoder."""
     from pymavlink.dialects.v20 import common as mavlink2
 
-    from rossgc_mav.geodetic import PX4_SITL_ORIGIN
-    from rossgc_mav.px4_link import Decoder
+    from rossgc_mav.core.geodetic import PX4_SITL_ORIGIN
+    from rossgc_mav.links.px4 import Decoder
     from sim.plant import Plant
     from sim.sensors import SensorModel
 
@@ -260,8 +225,8 @@ def _latency_peer(port_q, n: int, result_q) -> None:
 
 
 def bench_latency(vehicle, cert, policy, n: int) -> dict:
-    from rossgc_mav.px4_link import Px4Link
-    from rossgc_mav.service import FlightService
+    from rossgc_mav.links.px4 import Px4Link
+    from rossgc_mav.flight.service import FlightService
 
     ctx = mp.get_context("fork")
     port_q, result_q = ctx.Queue(), ctx.Queue()
@@ -352,7 +317,8 @@ def _time_sitl_stages(clock: _StageClock, px4_sim) -> None:
 
 
 def _time_service_stages(clock: _StageClock) -> None:
-    from rossgc_mav import px4_link, service
+    from rossgc_mav.links import px4 as px4_link
+    from rossgc_mav.flight import service
 
     clock.wrap(px4_link, "wait_readable", "wait")  # for the SITL's next sample
     clock.wrap(px4_link.Px4Link, "poll", "poll")
@@ -397,8 +363,8 @@ def bench_sitl(vehicle_path: str, cert, policy, *, lockstep: bool, sensor_rate_h
                sim_spin_s: float, service_spin_s: float, clock: _StageClock | None = None) -> dict:
     """The service (this process) against the built-in SITL (a forked process). With ``clock`` (the
     service's stages being timed) the SITL times its own stages too (returned as sitl_stages_ns)."""
-    from rossgc_mav.px4_link import Px4Link
-    from rossgc_mav.service import FlightService
+    from rossgc_mav.links.px4 import Px4Link
+    from rossgc_mav.flight.service import FlightService
 
     vehicle = load_vehicle(vehicle_path)
     ctx = mp.get_context("fork")
@@ -528,7 +494,7 @@ def main(argv=None) -> int:
     if args.quick:
         args.realtime_s = min(args.realtime_s, 5.0)
         args.lockstep_s = min(args.lockstep_s, 5.0)
-    from rossgc_mav.serve import StartupError, default_vehicle, load_setup
+    from rossgc_mav.apps.serve import StartupError, default_vehicle, load_setup
 
     args.vehicle = args.vehicle or default_vehicle(args.certificate)
     vehicle = load_vehicle(args.vehicle)

@@ -27,11 +27,11 @@ from typing import Callable
 
 import numpy as np
 
-from rossgc_mav.certificate import Certificate, load_certificate
-from rossgc_mav.paths import DEFAULT_VEHICLE
-from rossgc_mav.policy import load_policy
-from rossgc_mav.trajectory import TABLE6_TIMES_S, TABLE6_WAYPOINTS_M, min_snap
-from rossgc_mav.vehicle import N_STATE, load_vehicle
+from rossgc_mav.artifacts.certificate import Certificate, load_certificate
+from rossgc_mav.core.paths import DEFAULT_VEHICLE
+from rossgc_mav.artifacts.policy import load_policy
+from rossgc_mav.core.trajectory import TABLE6_TIMES_S, TABLE6_WAYPOINTS_M, min_snap
+from rossgc_mav.core.vehicle import N_STATE, load_vehicle
 from sim.env import DT_S, HoverTask, reward
 
 __all__ = ["Run", "Metrics", "simulate", "metrics", "evaluate", "main"]

@@ -1,4 +1,4 @@
-"""Run the GCS-test vehicle (tests/gcs_harness.py: GcsFace + Commander + the closed-loop model)
+"""Run the GCS-test vehicle (tests/integration/gcs_harness.py: GcsFace + Commander + the closed-loop model)
 on its own, so that QGroundControl, MAVProxy or MAVSDK can be pointed at it by hand, the way
 they are pointed at PX4 SITL:
 
@@ -16,13 +16,13 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "integration"))
 
 from gcs_harness import Harness  # noqa: E402
 
-from rossgc_mav.gcs import DEFAULT_TARGETS  # noqa: E402
-from rossgc_mav.paths import DEFAULT_VEHICLE  # noqa: E402
-from rossgc_mav.vehicle import load_vehicle  # noqa: E402
+from rossgc_mav.gcs.face import DEFAULT_TARGETS  # noqa: E402
+from rossgc_mav.core.paths import DEFAULT_VEHICLE  # noqa: E402
+from rossgc_mav.core.vehicle import load_vehicle  # noqa: E402
 
 
 def main(argv=None) -> int:

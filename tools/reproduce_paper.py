@@ -19,9 +19,9 @@ from certify.design import max_L_on_box
 from certify.lmi import NN_QCS, QC_VARIANTS
 from certify.pipeline import certify
 from certify.search import SearchConfig, feasibility
-from rossgc_mav.model import QuadModel, pd_gain_matrix
-from rossgc_mav.paths import DEFAULT_VEHICLE
-from rossgc_mav.vehicle import load_vehicle
+from rossgc_mav.core.model import QuadModel, pd_gain_matrix
+from rossgc_mav.core.paths import DEFAULT_VEHICLE
+from rossgc_mav.core.vehicle import load_vehicle
 
 PAPER_L = 1.2613
 PAPER_S = (1.892, 0.252, 1.892, 0.266)

@@ -13,7 +13,7 @@ lockstep each lost message costs the simulator's 0.5 s resend timeout of wall ti
 Reference: a square of 2 m sides with 0.5 m altitude changes, 6 s per leg, through the
 min-snap trajectory (reference governor at V <= 0.5 c with a policy).
 
-The failsafe acts (rossgc_mav.failsafe_supervisor, as `rossgc serve` flies it): stale data or an
+The failsafe acts (rossgc_mav.flight.failsafe.supervisor, as `rossgc serve` flies it): stale data or an
 unhealthy estimate switches the NN off and holds; longer, it hovers and then lands; good data for
 0.5 s resumes. In lockstep a stall or a loss does not age the data on the sensor clock (the
 simulator waits), so here the GPS dropout is what triggers it.
@@ -64,8 +64,8 @@ PHASES = (
 
 def waypoint_reference(duration_s: float, lookahead_s: float, governor=None):
     """Square loops of SQUARE_M (LEG_S per leg), enough to last duration_s [s], back at the start."""
-    from rossgc_mav import reference as refmod
-    from rossgc_mav.trajectory import min_snap
+    from rossgc_mav.flight import reference as refmod
+    from rossgc_mav.core.trajectory import min_snap
 
     legs = int(math.ceil(duration_s / LEG_S)) + 1
     pts = np.array([SQUARE_M[i % len(SQUARE_M)] for i in range(legs + 1)])
@@ -77,7 +77,7 @@ class _Schedule:
     """Applies PHASES to the proxy as simulated time passes; called from the control loop."""
 
     def __init__(self, proxy, rng: np.random.Generator):
-        from tools.fault_proxy import DIRECTIONS, FaultConfig
+        from sim.fault_proxy import DIRECTIONS, FaultConfig
 
         self.proxy, self.rng, self._dirs, self._cfg = proxy, rng, DIRECTIONS, FaultConfig
         self.i, self.until = -1, -math.inf
@@ -145,18 +145,18 @@ def main(argv=None) -> int:
     p.add_argument("--json", default=None, help="also write the summary here")
     args = p.parse_args(argv)
 
-    from rossgc_mav import reference as refmod
-    from rossgc_mav.controller import Controller
-    from rossgc_mav.estimator import make_estimator
-    from rossgc_mav.failsafe_supervisor import FailsafeSupervisor
-    from rossgc_mav.fly import PHYSICS_RATE_HZ
-    from rossgc_mav.px4_link import Px4Link
-    from rossgc_mav.serve import (DEFAULT_CERTIFICATE, DEFAULT_POLICY, SENSOR_PERIOD_S, StartupError, default_vehicle,
+    from rossgc_mav.flight import reference as refmod
+    from rossgc_mav.flight.controller import Controller
+    from rossgc_mav.flight.estimation.estimators import make_estimator
+    from rossgc_mav.flight.failsafe.supervisor import FailsafeSupervisor
+    from rossgc_mav.apps.fly import PHYSICS_RATE_HZ
+    from rossgc_mav.links.px4 import Px4Link
+    from rossgc_mav.apps.serve import (DEFAULT_CERTIFICATE, DEFAULT_POLICY, SENSOR_PERIOD_S, StartupError, default_vehicle,
                                   load_setup)
-    from rossgc_mav.service import ControlLoop, FlightService
+    from rossgc_mav.flight.service import ControlLoop, FlightService
     from sim.plant import AlphaSpec
     from sim.px4_sim import Px4Sim
-    from tools.fault_proxy import FaultProxy
+    from sim.fault_proxy import FaultProxy
 
     try:
         setup = load_setup(default_vehicle(str(DEFAULT_CERTIFICATE)), DEFAULT_CERTIFICATE,

@@ -1,0 +1,267 @@
+"""``rossgc fly``: the built-in SITL and the flight service on loopback, flying the paper's two
+evaluations (§V-A, §V-B) PD-only and PD+NN with the shipped certificate and policy, then a table.
+
+Scenarios (each its own simulator on a free 127.0.0.1 port, lockstep, physics 500 Hz, alpha
+drawn uniformly in the vehicle's box every physics step as in the paper):
+    step     (up to 40 s, --step-s) from a hover at the origin (state 0: at the reference altitude, no
+             ground plane below) to [1.4, 0, 0] m. PD-only takes the raw step (the paper's
+             nominal run); PD+NN moves the setpoint along the line through the reference
+             governor (V <= 0.5 c, --governor-fraction) so that the NN stays inside the
+             certified set (--no-governor gives it the raw step: the monitor then flies PD
+             until V <= 0.8 c).
+    s-traj   (up to 25 s, --s-traj-s) the Table 6 waypoints through the min-snap trajectory, the target
+             being the next sample's position; governed the same way for PD+NN.
+A run ends at its duration or once the path's end is reached and the vehicle has stayed within
+the settling band of it (below 0.1 m/s) for 3 s. Table: settling time (position error stays
+below 5 % of the 1.4 m step), RMS / max / final position error (SITL truth against the final
+target for the step, against the commanded reference for the trajectory), NN fallbacks, % of
+steps with V <= c, when the path's end was reached and how far along the path (lam / lam_end) the
+reference got by the end: the governed S-trajectory, held to V <= 0.5 c about hover points, moves
+slowly (the certified loop regulates to a point; the reference carries no velocity) and needs about
+120 s for the 18 s path, so in 25 s it covers part of it (``--s-traj-s 130`` lets it finish).
+Writes runs/<UTC time>/<scenario>.mcap, summary.json and the report PNGs (rossgc_mav.apps.report).
+
+Scenarios run two at a time in forked worker processes (the machine's two cores).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rossgc_mav.core import paths
+
+__all__ = ["Scenario", "add_arguments", "fly_scenario", "run", "scenarios"]
+
+STEP_TARGET_M = (1.4, 0.0, 0.0)
+SETTLE_BAND = 0.05  # of the step size
+GOVERNOR_FRACTION = 0.5
+PHYSICS_RATE_HZ = 500.0  # RK4 at 2 ms: ample for the 0.02 s motor lag, and half the cost of 1 kHz
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str  # file stem
+    kind: str  # "step" | "s-traj"
+    nn: bool
+    governed: bool
+    duration_s: float
+
+
+STEP_S, TRAJ_S, SHORT_S = 40.0, 25.0, 3.0  # the longest each scenario flies [s of simulated time]
+
+
+def scenarios(short: bool, governor: bool, with_nn: bool, step_s: float = STEP_S,
+              traj_s: float = TRAJ_S) -> list[Scenario]:
+    if short:
+        step_s = traj_s = SHORT_S
+    out = []
+    for kind, dur in (("step", step_s), ("s-traj", traj_s)):
+        out.append(Scenario(f"{kind}_pd", kind, False, False, dur))
+        if with_nn:
+            out.append(Scenario(f"{kind}_pdnn", kind, True, governor, dur))
+    return out
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--vehicle", default=None,
+                   help="vehicle TOML (default: the one the certificate names, else vehicles/iris.toml)")
+    p.add_argument("--certificate", default=str(paths.CERTIFICATES / "iris.json"), help="default %(default)s")
+    p.add_argument("--policy", default=str(paths.POLICIES / "iris.npz"), help="default %(default)s")
+    p.add_argument("--out", default=None, help="output directory (default runs/<UTC time>)")
+    p.add_argument("--short", action="store_true", help="3 s per scenario (smoke test)")
+    p.add_argument("--step-s", type=_positive, default=STEP_S,
+                   help="longest step run [s simulated] (default %(default)s; it ends once settled)")
+    p.add_argument("--s-traj-s", type=_positive, default=TRAJ_S,
+                   help="longest S-trajectory run [s simulated] (default %(default)s; the governed PD+NN "
+                        "run needs about 125 to finish the path)")
+    p.add_argument("--no-governor", action="store_true", help="PD+NN takes the raw step / timed trajectory")
+    p.add_argument("--governor-fraction", type=float, default=GOVERNOR_FRACTION,
+                   help="the governor keeps V <= FRACTION * c (default %(default)s; the monitor re-engages at 0.8)")
+    p.add_argument("--alpha", default="random", help="random | off | fixed:a,b,c,d (plant variation)")
+    p.add_argument("--source", choices=("sensors", "state"), default="sensors")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-report", action="store_true", help="skip the PNGs")
+    p.add_argument("--jobs", type=int, default=2, help="scenarios flown at once (default 2)")
+
+
+def _positive(text: str) -> float:
+    x = float(text)
+    if not x > 0 or not math.isfinite(x):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, found {text!r}")
+    return x
+
+
+def run(args: argparse.Namespace) -> int:
+    from rossgc_mav.apps.serve import StartupError, default_vehicle, load_setup
+
+    t_wall = time.monotonic()
+    vehicle_path = args.vehicle or default_vehicle(args.certificate)
+    cert_path = args.certificate if Path(args.certificate).exists() else None
+    policy_path = args.policy if (cert_path and Path(args.policy).exists()) else None
+    try:
+        setup = load_setup(vehicle_path, cert_path, policy_path)  # checked once; the workers fly this copy
+    except StartupError as e:
+        print(f"rossgc fly: refusing to fly: {e}", file=sys.stderr)
+        return 2
+    if cert_path is None:
+        print(f"rossgc fly: {args.certificate} not found: PD only, V not monitored", file=sys.stderr)
+    elif policy_path is None:
+        print(f"rossgc fly: {args.policy} not found: PD only", file=sys.stderr)
+    out = Path(args.out) if args.out else paths.RUNS / time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    out.mkdir(parents=True, exist_ok=True)
+    todo = scenarios(args.short, governor=not args.no_governor, with_nn=policy_path is not None,
+                     step_s=args.step_s, traj_s=args.s_traj_s)
+    jobs = [(sc, setup, out, args.alpha, args.source, args.seed, not args.no_report, args.governor_fraction)
+            for sc in todo]
+    _preload(setup.vehicle)
+    if args.jobs > 1 and len(jobs) > 1:
+        with mp.get_context("fork").Pool(min(args.jobs, len(jobs))) as pool:
+            results = pool.starmap(fly_scenario, jobs)
+    else:
+        results = [fly_scenario(*j) for j in jobs]
+    (out / "summary.json").write_text(json.dumps(results, indent=1) + "\n")
+    print(_table(results))
+    pngs = sum(r["plots"] for r in results)
+    print(f"rossgc fly: {len(todo)} logs, {pngs} plots, summary.json in {out} ({time.monotonic() - t_wall:.1f} s)")
+    return 0 if all(r["completed"] for r in results) else 1
+
+
+def _preload(vehicle) -> None:
+    """Import the heavy modules (filterpy pulls in scipy.stats) and load the compiled kernels
+    (compiled once on a fresh machine) before the workers fork, so that they inherit them."""
+    from sim.plant import Plant
+
+    from rossgc_mav.apps import report  # noqa: F401
+    from rossgc_mav.flight.log import flightlog  # noqa: F401
+    from rossgc_mav.flight.estimation.estimators import make_estimator
+
+    Plant(vehicle).truth()
+    make_estimator("sensors", gravity_m_s2=vehicle.gravity_m_s2)
+
+
+def fly_scenario(sc: Scenario, setup, out: Path, alpha: str, source: str, seed: int, plots: bool = True,
+                 governor_fraction: float = GOVERNOR_FRACTION) -> dict:
+    """Fly one scenario with the checked ``setup`` (serve.FlightSetup) against its own SITL in this
+    process; log it to <out>/<name>.mcap, plot it to <out>/<name>-report/, return its metrics."""
+    from sim.plant import AlphaSpec
+    from sim.px4_sim import Px4Sim
+
+    from rossgc_mav.flight import reference as refmod
+    from rossgc_mav.flight.controller import Controller
+    from rossgc_mav.flight.estimation.estimators import make_estimator
+    from rossgc_mav.flight.log.flightlog import FlightLog
+    from rossgc_mav.links.px4 import Px4Link
+    from rossgc_mav.apps.serve import SENSOR_PERIOD_S
+    from rossgc_mav.flight.service import ControlLoop, FlightService
+
+    cert = setup.certificate
+    gov = refmod.Governor(cert.P, cert.level, governor_fraction) if (sc.governed and cert is not None) else None
+    if sc.kind == "step":
+        ref = refmod.line([0, 0, 0], STEP_TARGET_M, 2.0, governor=gov) if gov else refmod.setpoint(STEP_TARGET_M)
+    else:
+        ref = refmod.table6(SENSOR_PERIOD_S, governor=gov)
+    sim = Px4Sim(setup.vehicle, ("127.0.0.1", 0), lockstep=True, seed=seed, alpha=AlphaSpec.parse(alpha),
+                 ground_z_m=None, initial_thrusts_N=setup.model.hover_thrust, physics_rate_hz=PHYSICS_RATE_HZ)
+    n, e, _ = sim.sensors.earth_field_ned
+    link = Px4Link(f"udpout:127.0.0.1:{sim.address[1]}", home=sim.sensors.home)
+    est = make_estimator(source, gravity_m_s2=setup.vehicle.gravity_m_s2, mag_declination_rad=math.atan2(e, n))
+    log_path = Path(out) / f"{sc.name}.mcap"
+    log = FlightLog(log_path)
+    loop = ControlLoop(Controller(setup.model, setup.K, setup.policy if sc.nn else None), est, ref, certificate=cert, log=log,
+                       truth=lambda: sim.truth.state, keep_history=True)
+    sim.start_thread()
+    try:
+        summary = FlightService(link, loop, source=source).run(sc.duration_s, wall_timeout_s=300.0,
+                                                               until=_Settled())
+    finally:
+        sim.stop()
+        sim.close()
+        log.close()
+        link.close()
+    return {**_metrics(sc, loop, summary), "plots": _report(log_path) if plots else 0}
+
+
+class _Settled:
+    """Stop condition: the path's end reached and the vehicle (SITL truth) within the settling band
+    of it, below 0.1 m/s, for HOLD_S: the rest of a long run would add nothing to the table."""
+
+    HOLD_S = 3.0
+
+    def __init__(self):
+        self.band = SETTLE_BAND * float(np.linalg.norm(STEP_TARGET_M))
+        self.since = None
+
+    def __call__(self, rec) -> bool:
+        ok = rec.reference.done and rec.truth is not None and \
+            float(np.linalg.norm(rec.truth[0:3] - rec.reference.state[0:3])) < self.band and \
+            float(np.linalg.norm(rec.truth[6:9])) < 0.1
+        self.since = (self.since if self.since is not None else rec.t_s) if ok else None
+        return self.since is not None and rec.t_s - self.since >= self.HOLD_S
+
+
+def _metrics(sc: Scenario, loop, summary) -> dict:
+    h = loop.history
+    t = np.array([r.t_s for r in h])
+    t = t - t[0]
+    pos = np.array([r.truth[0:3] for r in h])
+    if sc.kind == "step":
+        err = np.linalg.norm(pos - np.asarray(STEP_TARGET_M), axis=1)
+        band = SETTLE_BAND * np.linalg.norm(STEP_TARGET_M)
+    else:
+        err = np.linalg.norm(pos - np.array([r.reference.state[0:3] for r in h]), axis=1)
+        band = math.nan
+    settle = math.nan
+    if sc.kind == "step":
+        outside = np.nonzero(err > band)[0]
+        settle = 0.0 if outside.size == 0 else (float(t[outside[-1] + 1]) if outside[-1] + 1 < len(t) else math.nan)
+    done = next((float(ti) for ti, r in zip(t, h) if r.reference.done), math.nan)
+    lam_end = loop.reference.lam_end
+    path_pct = 100.0 if lam_end == 0 else 100.0 * h[-1].reference.lam / lam_end
+    return {"scenario": sc.name, "kind": sc.kind, "controller": "PD+NN" if sc.nn else "PD", "governed": sc.governed,
+            "duration_s": float(t[-1]), "settling_s": settle, "rms_error_m": float(np.sqrt(np.mean(err ** 2))),
+            "max_error_m": float(err.max()), "final_error_m": float(err[-1]), "fallbacks": summary.fallbacks,
+            "certified_pct": 100.0 * summary.certified_fraction, "path_done_s": done,
+            "path_pct": path_pct, "steps": summary.steps,
+            "wall_s": summary.wall_time_s, "completed": summary.stopped_by in ("duration", "condition"),
+            "mode_end": summary.final_mode, "link_drops": summary.link_drops}
+
+
+def _fmt(x, spec: str) -> str:
+    """format(x, spec), or "-" right-aligned to the same width when x is missing."""
+    missing = x is None or (isinstance(x, float) and math.isnan(x))
+    return format("-", ">" + spec.split(".")[0]) if missing else format(x, spec)
+
+
+def _table(rows: list[dict]) -> str:
+    head = (f"{'scenario':<12} {'controller':<10} {'gov':<4} {'settle s':>8} {'rms m':>7} {'max m':>7} "
+            f"{'final m':>7} {'fallbk':>6} {'V<=c %':>7} {'path done s':>11} {'path %':>6} {'sim/wall':>8}")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        lines.append(f"{r['kind']:<12} {r['controller']:<10} {'yes' if r['governed'] else 'no':<4} "
+                     f"{_fmt(r['settling_s'], '8.2f')} {r['rms_error_m']:7.3f} {r['max_error_m']:7.3f} "
+                     f"{r['final_error_m']:7.3f} {r['fallbacks']:6d} {_fmt(r['certified_pct'], '7.1f')} "
+                     f"{_fmt(r['path_done_s'], '11.2f')} {r['path_pct']:6.1f} {r['duration_s'] / r['wall_s']:7.1f}x")
+    lines.append(f"settle: position error stays below {SETTLE_BAND:.0%} of the step; errors are SITL truth vs the "
+                 "final target (step) or the commanded reference (s-traj)")
+    return "\n".join(lines)
+
+
+def _report(log_path: Path) -> int:
+    """PNGs of one log (rossgc_mav.apps.report) in <log stem>-report/ next to it; returns their number."""
+    from rossgc_mav.flight.log.flightlog import read_log
+    from rossgc_mav.apps.report import make_figures
+
+    d = log_path.with_name(log_path.stem + "-report")
+    d.mkdir(exist_ok=True)
+    figures = make_figures(read_log(log_path))
+    for name, fig in figures.items():
+        fig.savefig(d / f"{name}.png", dpi=100)
+    return len(figures)

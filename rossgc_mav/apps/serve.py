@@ -1,0 +1,344 @@
+"""``rossgc serve``: the flight-control service against a simulator speaking the PX4 simulator
+protocol (the autopilot side; the simulator binds the port).
+
+    rossgc serve --sim udpout:127.0.0.1:14560 --vehicle vehicles/iris.toml \\
+        --certificate certificates/iris.json --policy policies/iris.npz --log runs/x.mcap \\
+        [--source sensors|state] [--setpoint x,y,z,yaw | --trajectory table6 [--trajectory-altitude M]]
+        [--duration S]
+
+``--sim ardupilot-json:HOST:PORT`` flies an ArduPilot JSON physics backend instead
+(rossgc_mav/ardupilot_link.py). The vehicle defaults to the one the certificate names.
+
+Refuses to start (exit 2, one line naming the file and the problem) when the vehicle,
+certificate or policy file is invalid, the certificate was made for another vehicle file or
+nominal gain, it says ``verified: false``, or the policy's Lipschitz bound exceeds the
+certificate's L (or the policy names another certificate). Without --policy it flies PD only.
+Exit status: 0 after a flight (to --duration or --wall-timeout, or stopped by Ctrl-C / SIGTERM
+between two steps: the simulator is disarmed and the log closed); 1 when no sensor data came or
+the simulator fell silent; 2 when it refused to start.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import signal
+import sys
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rossgc_mav.core import geomag
+from rossgc_mav.core import paths
+from rossgc_mav.flight import reference as refmod
+from rossgc_mav.artifacts.certificate import Certificate, CertificateError, load_certificate
+from rossgc_mav.flight.controller import Controller
+from rossgc_mav.flight.estimation.estimators import make_estimator
+from rossgc_mav.flight.failsafe.policy import GCS_LOSS_ACTIONS, FailsafeConfig
+from rossgc_mav.flight.failsafe.supervisor import FailsafeSupervisor
+from rossgc_mav.core.geodetic import GeoOrigin
+from rossgc_mav.core.model import QuadModel, nominal_gain
+from rossgc_mav.artifacts.policy import Policy, PolicyError, check_against_certificate, load_policy
+from rossgc_mav.links.polling import default_spin_s
+from rossgc_mav.gcs.signing import SigningConfig, SigningError, load_key
+from rossgc_mav.core.vehicle import Vehicle, VehicleError, load_vehicle
+
+__all__ = ["FlightSetup", "StartupError", "add_arguments", "build_reference", "default_vehicle", "load_setup", "run"]
+
+EXIT_REFUSED = 2
+EXIT_NO_FLIGHT = 1  # no sensor data came, or the simulator fell silent
+DEFAULT_CERTIFICATE = paths.CERTIFICATES / "iris.json"
+DEFAULT_POLICY = paths.POLICIES / "iris.npz"
+SENSOR_PERIOD_S = 1.0 / 250.0  # lookahead of trajectory targets: one PX4-simulator sensor period
+
+
+class StartupError(Exception):
+    """The service must not fly with these files; the message says why."""
+
+
+@dataclass(frozen=True)
+class FlightSetup:
+    vehicle: Vehicle
+    model: QuadModel
+    K: np.ndarray  # (4, 12) nominal gain
+    certificate: Certificate | None
+    policy: Policy | None
+
+
+def default_vehicle(cert_path: str) -> str:
+    """The vehicle file a certificate names (its vehicle.source), when that file exists."""
+    try:
+        src = json.loads(Path(cert_path).read_text()).get("vehicle", {}).get("source")
+    except (OSError, ValueError, AttributeError):
+        src = None
+    for cand in (src, None if src is None else paths.DATA_ROOT / src):
+        if cand and Path(cand).is_file():
+            return str(cand)
+    return str(paths.DEFAULT_VEHICLE)
+
+
+def load_setup(vehicle_path, certificate_path, policy_path) -> FlightSetup:
+    """Load and cross-check vehicle, certificate and policy; StartupError when any check fails.
+    certificate_path may be None only without a policy (PD only, no monitor)."""
+    try:
+        vehicle = load_vehicle(vehicle_path)
+    except VehicleError as e:
+        raise StartupError(str(e)) from None
+    K = nominal_gain(vehicle)
+    cert = None
+    if certificate_path is not None:
+        try:
+            cert = load_certificate(certificate_path)
+            cert.check_vehicle(vehicle, K)
+        except CertificateError as e:
+            raise StartupError(str(e)) from None
+        if not cert.verified:
+            raise StartupError(f"{certificate_path}: verified is false: the certificate did not pass its check")
+    policy = None
+    if policy_path is not None:
+        if cert is None:
+            raise StartupError(f"{policy_path}: a policy needs a certificate (--certificate)")
+        try:
+            policy = load_policy(policy_path)
+            check_against_certificate(policy, certificate_path, cert.lipschitz_bound)
+        except PolicyError as e:
+            raise StartupError(str(e)) from None
+    return FlightSetup(vehicle, QuadModel.from_vehicle(vehicle), K, cert, policy)
+
+
+def build_reference(setpoint: str | None, trajectory: str | None, certificate: Certificate | None,
+                    governor_fraction: float | None, speed_m_s: float = 1.0,
+                    trajectory_altitude_m: float = 0.0) -> refmod.PathReference:
+    """--setpoint "x,y,z,yaw" (m, m, m, rad; paper frame) or --trajectory table6 (flown
+    trajectory_altitude_m [m] up); with a governor fraction (and a certificate) the move is governed
+    on V <= fraction * c."""
+    gov = None
+    if governor_fraction is not None:
+        if certificate is None:
+            raise StartupError("--governor needs a certificate (it keeps V <= fraction * c)")
+        if not 0 < governor_fraction <= 1:
+            raise StartupError(f"--governor must lie in (0, 1], found {governor_fraction}")
+        gov = refmod.Governor(certificate.P, certificate.level, governor_fraction)
+    if trajectory is not None:
+        if trajectory != "table6":
+            raise StartupError(f"--trajectory: only 'table6' is built in, found {trajectory!r}")
+        if not math.isfinite(trajectory_altitude_m):
+            raise StartupError(f"--trajectory-altitude must be a number of metres, found {trajectory_altitude_m}")
+        return refmod.table6(SENSOR_PERIOD_S, governor=gov, altitude_m=trajectory_altitude_m)
+    if trajectory_altitude_m != 0.0:
+        raise StartupError("--trajectory-altitude moves a --trajectory; a --setpoint carries its own height")
+    x, y, z, yaw = _parse_setpoint(setpoint or "0,0,0,0")
+    if gov is None:
+        return refmod.setpoint([x, y, z], yaw)
+    return refmod.line(None, [x, y, z], speed_m_s, yaw, governor=gov)
+
+
+def _parse_targets(text: str) -> tuple[tuple[str, int], ...]:
+    out = []
+    for item in text.split(","):
+        host, _, port = item.strip().rpartition(":")
+        if not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise StartupError(f"--gcs-targets: expected host:port[,host:port], found {item!r}")
+        out.append((host, int(port)))
+    return tuple(out)
+
+
+def _parse_setpoint(text: str) -> tuple[float, float, float, float]:
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) != 4 or not all(map(math.isfinite, vals)):
+        raise StartupError(f"--setpoint must be x,y,z,yaw (4 finite numbers: m, m, m, rad), found {text!r}")
+    return vals[0], vals[1], vals[2], vals[3]
+
+
+def _declination(args, home: GeoOrigin | None):
+    """(declination [rad] or None, on_home hook or None) for the INS filter: --mag-declination-deg,
+    else the World Magnetic Model at --home, else at the first fix (the filter waits for it)."""
+    if args.mag_declination_deg is not None:
+        return math.radians(args.mag_declination_deg), None
+    if args.source != "sensors":
+        return 0.0, None
+    if home is not None:
+        try:
+            d = geomag.declination_rad(home)
+        except ValueError as e:
+            raise StartupError(f"magnetic declination at --home: {e}") from None
+        print(f"rossgc serve: magnetic declination {math.degrees(d):+.2f} deg ({geomag.MODEL} at --home)")
+        return d, None
+
+    def on_home(h: GeoOrigin, estimator, announce) -> None:
+        try:
+            d, how = geomag.declination_rad(h), geomag.MODEL
+        except ValueError as e:
+            d, how = 0.0, f"{e}; 0 used, give --mag-declination-deg"
+        text = f"mag declination {math.degrees(d):+.2f} deg ({how}) at {h.lat_deg:.5f},{h.lon_deg:.5f}"
+        estimator.set_mag_declination(d)
+        print(f"rossgc serve: {text}", flush=True)
+        announce(text[:50], 6)
+
+    return None, on_home
+
+
+def _parse_home(text: str | None) -> GeoOrigin | None:
+    if text is None:
+        return None
+    try:
+        lat, lon, alt = (float(v) for v in text.split(","))
+    except ValueError:
+        raise StartupError(f"--home must be lat,lon,alt (deg, deg, m AMSL), found {text!r}") from None
+    return GeoOrigin(lat, lon, alt)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--sim", default="udpout:127.0.0.1:14560",
+                   help="simulator link, pymavlink form (default udpout:127.0.0.1:14560; tcp:127.0.0.1:4560), "
+                        "or ardupilot-json:HOST:PORT for an ArduPilot JSON physics backend")
+    p.add_argument("--vehicle", default=None,
+                   help="vehicle TOML (default: the one the certificate names, else vehicles/iris.toml)")
+    p.add_argument("--certificate", default=None,
+                   help=f"certificate JSON (default {DEFAULT_CERTIFICATE} when it exists; 'none': PD only, "
+                        "no monitor)")
+    p.add_argument("--policy", default=None, help="policy .npz; without it the service flies PD only")
+    p.add_argument("--log", default=None, help="write the flight log (MCAP) here")
+    p.add_argument("--log-raw", action="store_true", help="also log every received MAVLink message")
+    p.add_argument("--source", choices=("sensors", "state"), default="sensors",
+                   help="estimate from HIL_SENSOR+HIL_GPS (INS EKF) or from HIL_STATE_QUATERNION (KF)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--setpoint", default=None, help="x,y,z,yaw [m, m, m, rad], paper frame (NWU); default 0,0,0,0")
+    g.add_argument("--trajectory", default=None, help="'table6': the paper's min-snap S-trajectory")
+    p.add_argument("--trajectory-altitude", type=float, default=0.0, metavar="M",
+                   help="fly --trajectory this many metres up (paper z, default 0: the waypoints' own height; "
+                        "from the ground, e.g. 2: it climbs first)")
+    g.add_argument("--gcs", action="store_true",
+                   help="fly what ground stations / APIs command (MAVLink to 127.0.0.1:14550 and :14540, like "
+                        "PX4 SITL): arm, takeoff, land, setpoints, missions")
+    p.add_argument("--gcs-targets", default="127.0.0.1:14550,127.0.0.1:14540",
+                   help="with --gcs: where telemetry goes (default %(default)s)")
+    p.add_argument("--signing-key", default=None,
+                   help="with --gcs: MAVLink 2 signing key file (64 hex digits or base64); commands, setpoints "
+                        "and missions must then be signed")
+    p.add_argument("--no-failsafe", action="store_true",
+                   help="no failsafe (stale data > 0.1 s: PD hold; > 0.5 s or diverged: hover 5 s then land)")
+    p.add_argument("--gcs-loss-action", choices=GCS_LOSS_ACTIONS, default="rtl",
+                   help="with --gcs: what a 5 s ground-station link loss in the air does (PX4 NAV_DLL_ACT)")
+    p.add_argument("--governor", type=float, default=None, metavar="FRACTION",
+                   help="reference governor: move the setpoint only as fast as keeps V <= FRACTION * c")
+    p.add_argument("--duration", type=float, default=None, help="seconds of sensor time to fly (default: forever)")
+    p.add_argument("--wall-timeout", type=float, default=None, help="stop after this many wall-clock seconds")
+    p.add_argument("--home", default=None, help="geodetic origin lat,lon,alt (default: the first fix)")
+    p.add_argument("--mag-declination-deg", type=float, default=None,
+                   help="magnetic declination [deg], east positive (default: the World Magnetic Model at --home, "
+                        "else at the first GPS fix; jMAVSim's fixed field: about 2.7)")
+    p.add_argument("--no-lockstep", "--realtime", dest="no_lockstep", action="store_true",
+                   help="do not set the lockstep flag: for a simulator running in real time "
+                        "(--realtime: the name rossgc sitl uses)")
+    p.add_argument("--spin-us", type=float, default=None, metavar="US",
+                   help="busy-poll the simulator link this long before sleeping (default: 2000 in lockstep on a "
+                        "machine with 2+ CPUs, else 0): saves the CPU wake-up on every hand-off; the simulator "
+                        "must be another process")
+
+
+def run(args: argparse.Namespace) -> int:
+    from rossgc_mav.flight.log.flightlog import FlightLog
+    from rossgc_mav.links.px4 import Px4Link
+    from rossgc_mav.flight.service import ControlLoop, FlightService
+
+    cert_path = args.certificate
+    if cert_path is None and DEFAULT_CERTIFICATE.exists():
+        cert_path = str(DEFAULT_CERTIFICATE)
+    elif cert_path == "none":
+        cert_path = None
+    from rossgc_mav.links.ardupilot import ArduPilotJsonLink, parse_sim
+
+    vehicle_path = args.vehicle or (default_vehicle(cert_path) if cert_path else str(paths.DEFAULT_VEHICLE))
+    try:
+        setup = load_setup(vehicle_path, cert_path, args.policy)
+        reference = build_reference(args.setpoint, args.trajectory, setup.certificate, args.governor,
+                                    trajectory_altitude_m=args.trajectory_altitude)
+        home = _parse_home(args.home)
+        declination, on_home = _declination(args, home)
+        gcs_targets = _parse_targets(args.gcs_targets) if args.gcs else None
+        signing = None
+        if args.signing_key:
+            if not args.gcs:
+                raise StartupError("--signing-key needs --gcs (it signs the ground-station link)")
+            try:
+                signing = SigningConfig(load_key(args.signing_key))
+            except SigningError as e:
+                raise StartupError(str(e)) from None
+        try:
+            json_backend = parse_sim(args.sim)
+        except ValueError as e:
+            raise StartupError(f"--sim {e}") from None
+    except StartupError as e:
+        print(f"rossgc serve: refusing to start: {e}", file=sys.stderr)
+        return EXIT_REFUSED
+    if setup.certificate is None:
+        print("rossgc serve: no certificate: PD only, V not monitored", file=sys.stderr)
+    log = None
+    if args.log:
+        Path(args.log).parent.mkdir(parents=True, exist_ok=True)
+        log = FlightLog(args.log)
+    if json_backend is not None:  # ArduPilot's JSON SITL backend speaks no MAVLink (ardupilot_link.py)
+        link = ArduPilotJsonLink(json_backend)
+    else:
+        link = Px4Link(args.sim, lockstep=not args.no_lockstep, home=home,
+                       spin_s=default_spin_s(not args.no_lockstep, args.spin_us))
+    estimator = make_estimator(args.source, gravity_m_s2=setup.vehicle.gravity_m_s2, mag_declination_rad=declination)
+    announce, commanded = link.send_statustext, None
+    if args.gcs:
+        from rossgc_mav.gcs.face import GcsFace
+        from rossgc_mav.gcs.reference import CommandedReference
+
+        face = GcsFace(targets=gcs_targets, signing=signing)
+        reference = commanded = CommandedReference(face, link, certificate_ok=setup.certificate is not None)
+        announce = face.announce
+    supervisor = None if args.no_failsafe else FailsafeSupervisor(
+        link, commanded=commanded, config=FailsafeConfig(gcs_loss_action=args.gcs_loss_action))
+    loop = ControlLoop(Controller(setup.model, setup.K, setup.policy), estimator, reference,
+                       certificate=setup.certificate, log=log, log_raw=args.log_raw,
+                       announce=announce, failsafe=supervisor)
+    print(f"rossgc serve: {args.sim}, {'real time' if args.no_lockstep else 'lockstep'}: waiting for the "
+          "simulator's sensor data (rossgc sitl, jMAVSim, Gazebo ...); Ctrl-C stops and disarms", flush=True)
+    stop = threading.Event()
+    try:
+        with _stop_on_signals(stop):
+            summary = FlightService(link, loop, source=args.source,
+                                    on_home=on_home and (lambda h: on_home(h, estimator, announce))).run(
+                args.duration, wall_timeout_s=args.wall_timeout, stop=stop)
+    finally:
+        if log is not None:
+            log.close()
+        link.close()
+    stopped_by = "signal" if summary.stopped_by == "stop" else summary.stopped_by
+    print(f"rossgc serve: {summary.steps} steps, {summary.sim_time_s:.2f} s sensor time in "
+          f"{summary.wall_time_s:.2f} s; mode {summary.final_mode}; fallbacks {summary.fallbacks}; "
+          f"V<=c {'-' if math.isnan(summary.certified_fraction) else f'{100 * summary.certified_fraction:.1f}'} "
+          f"% of steps; drops {summary.link_drops or 0}; stopped by {stopped_by}")
+    if summary.steps == 0:
+        print(f"rossgc serve: no sensor data from the simulator at {args.sim} in {summary.wall_time_s:.1f} s",
+              file=sys.stderr)
+        return EXIT_NO_FLIGHT
+    return EXIT_NO_FLIGHT if summary.stopped_by == "link silent" else 0
+
+
+@contextlib.contextmanager
+def _stop_on_signals(stop: threading.Event):
+    """SIGINT (Ctrl-C) and SIGTERM end the run between two steps (the service disarms the
+    simulator and closes the log) instead of interrupting a step; the old handlers come back after."""
+    if threading.current_thread() is not threading.main_thread():  # only the main thread may set handlers
+        yield
+        return
+    # an ignored SIGINT stays ignored (a background job of a shell), as Python itself does
+    signals = [sig for sig in (signal.SIGINT, signal.SIGTERM) if signal.getsignal(sig) is not signal.SIG_IGN]
+    old = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in signals}
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)

@@ -1,0 +1,476 @@
+"""Flight commander: arming, takeoff, land, hold, return, offboard setpoints and missions.
+
+Pure and clock-free: ``Commander.update(t_s, inputs) -> CommanderOutput`` with the time passed
+in, so it is tested with a fake clock. Commands arrive as the typed dataclasses below (the GCS
+face decodes MAVLink into them); each command gets a :class:`Verdict` in the output, in order.
+
+Frames: every position is paper frame (world NWU, z up) [m], yaw psi [rad] about +z (NWU).
+The reference is the (12,) state order x y z phi theta psi vx vy vz p q r; positions and
+velocities come from minimum-snap moves (rossgc_mav.core.trajectory.min_snap; velocities zeroed with
+``velocity_feedforward=False``), angles other than yaw and body rates are 0 (no attitude
+feed-forward).
+
+Modes (PX4 names, the GCS face maps them to PX4 custom modes):
+    HOLD      hold the position reference (PX4 AUTO.LOITER); the mode while disarmed
+    TAKEOFF   climb to home + takeoff altitude, then HOLD           (AUTO.TAKEOFF)
+    LAND      descend at land speed, disarm once landed             (AUTO.LAND)
+    MISSION   fly the uploaded waypoints, then HOLD or LAND         (AUTO.MISSION)
+    RTL       go above home at the current altitude, then LAND      (AUTO.RTL)
+    OFFBOARD  track Setpoint commands; HOLD if they stop            (OFFBOARD)
+Arming is refused (with the reason) unless the estimator is healthy and the stability
+certificate is loaded and ok; force-arming does not skip these checks.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rossgc_mav.core.frames import wrap_pi
+from rossgc_mav.core.trajectory import Trajectory, min_snap
+
+__all__ = [
+    "Arm", "Disarm", "Takeoff", "Land", "Hold", "ReturnToLaunch", "SetMode", "Setpoint", "Goto",
+    "MissionUploaded", "MissionCleared", "SetParam", "Command", "Verdict", "CommanderConfig",
+    "CommanderInputs", "CommanderOutput", "Commander", "MODES", "LANDED_STATES",
+]
+
+MODES = ("HOLD", "TAKEOFF", "LAND", "MISSION", "RTL", "OFFBOARD")
+LANDED_STATES = ("ON_GROUND", "TAKEOFF", "IN_AIR", "LANDING")
+
+
+# --- commands (inputs) --------------------------------------------------------------------
+@dataclass(frozen=True)
+class Arm:
+    force: bool = False  # PX4's 21196 magic; does not bypass the estimator/certificate checks
+
+
+@dataclass(frozen=True)
+class Disarm:
+    force: bool = False  # allowed in the air only when forced (a kill)
+
+
+@dataclass(frozen=True)
+class Takeoff:
+    alt_m: float | None = None  # above home [m]; None: config.takeoff_alt_m
+
+
+@dataclass(frozen=True)
+class Land:
+    pass
+
+
+@dataclass(frozen=True)
+class Hold:
+    pass
+
+
+@dataclass(frozen=True)
+class ReturnToLaunch:
+    pass
+
+
+@dataclass(frozen=True)
+class SetMode:
+    mode: str  # one of MODES
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """Offboard position setpoint, world NWU [m], yaw [rad] (None: keep)."""
+    pos_m: tuple[float, float, float]
+    yaw_rad: float | None = None
+
+
+@dataclass(frozen=True)
+class Goto:
+    """Fly to a position (NWU [m]) and hold there (MAV_CMD_DO_REPOSITION)."""
+    pos_m: tuple[float, float, float]
+    yaw_rad: float | None = None
+
+
+@dataclass(frozen=True)
+class MissionUploaded:
+    """A complete mission: waypoints (N, 3) NWU [m], the mission item seq of each, cruise
+    speed [m/s] (None: config) and whether the last item is a landing."""
+    waypoints_m: tuple[tuple[float, float, float], ...]
+    item_seq: tuple[int, ...]
+    speed_m_s: float | None = None
+    land_at_end: bool = False
+
+
+@dataclass(frozen=True)
+class MissionCleared:
+    pass
+
+
+@dataclass(frozen=True)
+class SetParam:
+    name: str  # a key of CommanderConfig.PARAMS
+    value: float
+
+
+Command = (Arm | Disarm | Takeoff | Land | Hold | ReturnToLaunch | SetMode | Setpoint | Goto
+           | MissionUploaded | MissionCleared | SetParam)
+
+
+@dataclass(frozen=True)
+class Verdict:
+    accepted: bool
+    reason: str = ""  # why it was denied (sent to the GCS as STATUSTEXT)
+
+
+# --- configuration --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CommanderConfig:
+    takeoff_alt_m: float = 2.5  # PX4 MIS_TAKEOFF_ALT default
+    cruise_speed_m_s: float = 1.0  # peak speed of moves and missions
+    land_speed_m_s: float = 0.5  # descent rate of the landing reference
+    land_below_m: float = 0.3  # the landing reference ends this far below home (firm contact)
+    landed_height_m: float = 0.15  # within this of home and ...
+    landed_speed_m_s: float = 0.25  # ... slower than this for ...
+    landed_time_s: float = 1.0  # ... this long counts as landed
+    takeoff_reached_m: float = 0.3  # takeoff ends when this close to its target altitude
+    offboard_timeout_s: float = 1.0  # no Setpoint for this long in OFFBOARD -> HOLD
+    auto_disarm_s: float = 10.0  # armed on the ground without taking off -> disarm (PX4 too)
+    min_move_s: float = 1.0  # shortest move duration
+    velocity_feedforward: bool = True  # False: reference velocities 0 (a moving hover point)
+
+    # PX4 parameter name -> (field, min, max); the GCS face serves these over PARAM_*.
+    PARAMS = {
+        "MIS_TAKEOFF_ALT": ("takeoff_alt_m", 0.5, 50.0),
+        "MPC_XY_CRUISE": ("cruise_speed_m_s", 0.1, 5.0),
+        "MPC_LAND_SPEED": ("land_speed_m_s", 0.1, 2.0),
+        "COM_DISARM_PRFLT": ("auto_disarm_s", 1.0, 60.0),
+    }
+
+    def params(self) -> dict[str, float]:
+        """The PX4-named parameters and their values."""
+        return {name: float(getattr(self, f)) for name, (f, _, _) in self.PARAMS.items()}
+
+    def with_param(self, name: str, value: float) -> "CommanderConfig":
+        """A copy with parameter ``name`` set; ValueError naming it when unknown or out of range."""
+        if name not in self.PARAMS:
+            raise ValueError(f"unknown parameter {name!r}")
+        f, lo, hi = self.PARAMS[name]
+        if not (np.isfinite(value) and lo <= value <= hi):
+            raise ValueError(f"parameter {name} = {value} outside [{lo}, {hi}]")
+        return dataclasses.replace(self, **{f: float(value)})
+
+
+# --- inputs / outputs -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CommanderInputs:
+    state: np.ndarray  # (12,) estimate, paper frame
+    estimator_healthy: bool
+    certificate_ok: bool
+    commands: tuple = ()  # Command instances, answered in order by CommanderOutput.verdicts
+
+
+@dataclass(frozen=True)
+class CommanderOutput:
+    time_s: float
+    armed: bool
+    mode: str  # one of MODES
+    landed_state: str  # one of LANDED_STATES
+    reference: np.ndarray  # (12,) paper frame; equals the state while disarmed
+    home_m: np.ndarray  # (3,) NWU, set at arming
+    verdicts: tuple[Verdict, ...]  # one per input command
+    events: tuple[str, ...]  # to announce (STATUSTEXT)
+    mission_count: int  # mission items up to the last waypoint (0: no mission)
+    mission_current: int  # item seq being flown to / next (-1: none)
+    mission_reached: int  # last item seq reached (-1: none)
+    config: CommanderConfig = field(default_factory=CommanderConfig)
+
+
+@dataclass(frozen=True)
+class _Move:
+    traj: Trajectory
+    yaw_rad: float
+    seqs: tuple[int, ...] = ()  # mission item seq per waypoint after the start point
+
+
+def _move(start_m, points_m, t0: float, speed: float, min_s: float, yaw: float, seqs=()) -> _Move:
+    """Rest-to-rest min-snap move through ``points_m``; each segment lasts long enough that a
+    7th-order rest-to-rest polynomial peaks at ``speed`` (peak = 35/16 * distance / duration)."""
+    pts = np.vstack([np.asarray(start_m, float)[None], np.asarray(points_m, float)])
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    dur = np.maximum(35.0 / 16.0 * seg / speed, min_s)
+    return _Move(min_snap(pts, t0 + np.concatenate([[0.0], np.cumsum(dur)])), yaw, tuple(seqs))
+
+
+class Commander:
+    """Mode state machine. Not thread-safe; call ``update`` from the control loop."""
+
+    def __init__(self, config: CommanderConfig | None = None):
+        self.config = config or CommanderConfig()
+        self._armed = False
+        self._mode = "HOLD"
+        self._home = None  # (3,) set on the first update, then at each arming
+        self._hold = np.zeros(3)  # position held in HOLD
+        self._yaw = 0.0
+        self._move: _Move | None = None
+        self._land_ref_z = 0.0
+        self._landed_since: float | None = None
+        self._armed_at = 0.0
+        self._took_off = False
+        self._setpoint: Setpoint | None = None
+        self._setpoint_t = -np.inf
+        self._mission: MissionUploaded | None = None
+        self._mission_current = -1
+        self._mission_reached = -1
+        self._after_move = "HOLD"  # what a finished move turns into: HOLD or LAND
+        self._last_t: float | None = None
+
+    # --- public ---------------------------------------------------------------------------------
+    def update(self, t_s: float, inputs: CommanderInputs) -> CommanderOutput:
+        s = np.asarray(inputs.state, dtype=float)
+        if s.shape != (12,):
+            raise ValueError(f"CommanderInputs.state must have shape (12,), found {s.shape}")
+        dt = 0.0 if self._last_t is None else max(t_s - self._last_t, 0.0)
+        self._last_t = t_s
+        if self._home is None:
+            self._home = s[0:3].copy()
+            self._hold = s[0:3].copy()
+            self._yaw = float(s[5])
+        events: list[str] = []
+        verdicts = tuple(self._handle(c, t_s, s, inputs, events) for c in inputs.commands)
+        ref = self._step(t_s, dt, s, events)
+        return CommanderOutput(
+            time_s=t_s, armed=self._armed, mode=self._mode, landed_state=self._landed_state(s),
+            reference=ref, home_m=self._home.copy(), verdicts=verdicts, events=tuple(events),
+            mission_count=0 if self._mission is None else max(self._mission.item_seq, default=-1) + 1,
+            mission_current=self._mission_current, mission_reached=self._mission_reached,
+            config=self.config)
+
+    # --- commands -------------------------------------------------------------------------------
+    def _handle(self, c, t: float, s: np.ndarray, inputs: CommanderInputs, events: list[str]) -> Verdict:
+        if isinstance(c, Arm):
+            return self._arm(t, s, inputs, events)
+        if isinstance(c, Disarm):
+            if not self._armed:
+                return Verdict(True)
+            if not c.force and not self._on_ground(s):
+                return Verdict(False, "disarm denied: in the air (land first, or force)")
+            self._disarm(s, events, "disarmed" + (" (forced)" if c.force else ""))
+            return Verdict(True)
+        if isinstance(c, SetParam):
+            try:
+                self.config = self.config.with_param(c.name, c.value)
+            except ValueError as e:
+                return Verdict(False, str(e))
+            return Verdict(True)
+        if isinstance(c, MissionUploaded):
+            self._mission = c
+            self._mission_current = c.item_seq[0] if c.item_seq else -1
+            self._mission_reached = -1
+            events.append(f"mission of {len(c.waypoints_m)} waypoints accepted")
+            return Verdict(True)
+        if isinstance(c, MissionCleared):
+            if self._mode == "MISSION":
+                self._enter_hold(s)
+            self._mission, self._mission_current, self._mission_reached = None, -1, -1
+            return Verdict(True)
+        if isinstance(c, Setpoint):
+            if not np.all(np.isfinite(c.pos_m)):
+                return Verdict(False, "setpoint denied: not finite")
+            self._setpoint, self._setpoint_t = c, t
+            return Verdict(True)
+        if not self._armed:
+            if isinstance(c, (Hold, Land)) or (isinstance(c, SetMode) and c.mode in ("HOLD", "LAND")):
+                return Verdict(True)  # nothing to do on the ground
+            return Verdict(False, f"{_name(c)} denied: disarmed")
+        if isinstance(c, Takeoff):
+            return self._takeoff(t, s, c.alt_m)
+        if isinstance(c, Land):
+            return self._enter_land(s)
+        if isinstance(c, Hold):
+            self._enter_hold(s)
+            return Verdict(True)
+        if isinstance(c, ReturnToLaunch):
+            return self._rtl(t, s)
+        if isinstance(c, Goto):
+            if not np.all(np.isfinite(c.pos_m)):
+                return Verdict(False, "goto denied: not finite")
+            yaw = self._yaw if c.yaw_rad is None or not np.isfinite(c.yaw_rad) else float(c.yaw_rad)
+            self._start_move(t, [c.pos_m], yaw, "HOLD")
+            self._mode = "HOLD"  # PX4 flies DO_REPOSITION in AUTO.LOITER
+            return Verdict(True)
+        if isinstance(c, SetMode):
+            return self._set_mode(t, s, c.mode)
+        return Verdict(False, f"unknown command {c!r}")
+
+    def _arm(self, t, s, inputs, events) -> Verdict:
+        if self._armed:
+            return Verdict(True)
+        if not inputs.estimator_healthy:
+            return Verdict(False, "arming denied: estimator not healthy")
+        if not inputs.certificate_ok:
+            return Verdict(False, "arming denied: no valid stability certificate")
+        if abs(s[8]) > self.config.landed_speed_m_s:
+            return Verdict(False, "arming denied: vehicle is moving")
+        self._armed, self._armed_at, self._took_off = True, t, False
+        self._home = s[0:3].copy()
+        self._yaw = float(s[5])
+        self._enter_hold(s)
+        self._landed_since = None
+        events.append("armed")
+        return Verdict(True)
+
+    def _disarm(self, s, events, why: str):
+        self._armed = False
+        self._move = None
+        self._mode = "HOLD"
+        self._hold = s[0:3].copy()
+        events.append(why)
+
+    def _takeoff(self, t, s, alt_m) -> Verdict:
+        alt = self.config.takeoff_alt_m if alt_m is None or not np.isfinite(alt_m) else float(alt_m)
+        if not 0.0 < alt <= 100.0:
+            return Verdict(False, f"takeoff denied: altitude {alt} m outside (0, 100]")
+        target = np.array([s[0], s[1], self._home[2] + alt])
+        self._start_move(t, [target], self._yaw, "HOLD", start=s[0:3])
+        self._mode = "TAKEOFF"
+        return Verdict(True)
+
+    def _rtl(self, t, s) -> Verdict:
+        above = [self._home[0], self._home[1], max(s[2], self._home[2] + 1.0)]
+        self._start_move(t, [above], self._yaw, "LAND")
+        self._mode = "RTL"
+        return Verdict(True)
+
+    def _set_mode(self, t, s, mode: str) -> Verdict:
+        if mode == "HOLD":
+            self._enter_hold(s)
+        elif mode == "LAND":
+            return self._enter_land(s)
+        elif mode == "TAKEOFF":
+            return self._takeoff(t, s, None)
+        elif mode == "RTL":
+            return self._rtl(t, s)
+        elif mode == "OFFBOARD":
+            if self._setpoint is None or t - self._setpoint_t > self.config.offboard_timeout_s:
+                return Verdict(False, "offboard denied: no recent setpoint (stream setpoints first)")
+            self._mode, self._move, self._took_off = "OFFBOARD", None, True
+        elif mode == "MISSION":
+            if self._mission is None or not self._mission.waypoints_m:
+                return Verdict(False, "mission denied: no mission uploaded")
+            m = self._mission
+            speed = m.speed_m_s or self.config.cruise_speed_m_s
+            self._start_move(t, m.waypoints_m, self._yaw, "LAND" if m.land_at_end else "HOLD",
+                             seqs=m.item_seq, speed=speed)
+            self._mode = "MISSION"
+            self._mission_current, self._mission_reached = m.item_seq[0], -1
+        else:
+            return Verdict(False, f"mode {mode} not supported")
+        return Verdict(True)
+
+    # --- per-step behaviour ---------------------------------------------------------------------
+    def _step(self, t, dt, s, events) -> np.ndarray:
+        if not self._armed:
+            return s.copy()
+        ref = np.zeros(12)
+        on_ground = self._on_ground(s)
+        if not self._took_off and self._mode == "HOLD" and t - self._armed_at > self.config.auto_disarm_s:
+            self._disarm(s, events, "auto-disarmed: no takeoff")
+            return s.copy()
+        if self._mode == "OFFBOARD":
+            if t - self._setpoint_t > self.config.offboard_timeout_s:
+                events.append("offboard setpoints lost: holding")
+                self._enter_hold(s)
+            else:
+                self._hold = np.asarray(self._setpoint.pos_m, float)
+                if self._setpoint.yaw_rad is not None and np.isfinite(self._setpoint.yaw_rad):
+                    self._yaw = float(self._setpoint.yaw_rad)
+        if self._move is not None:
+            p, v, _ = self._move.traj.sample(t)
+            ref[0:3], ref[6:9] = p, v
+            ref[5] = self._move.yaw_rad
+            self._track_mission(t, events)
+            if t >= self._move.traj.times_s[-1] and self._move_done(s):
+                self._hold = self._move.traj.derivative(t, 0)
+                self._move = None
+                if self._mode == "TAKEOFF":
+                    events.append("takeoff complete")
+                if self._after_move == "LAND":
+                    self._enter_land(s)
+                else:
+                    if self._mode == "MISSION":
+                        events.append("mission finished")
+                    self._mode = "HOLD"
+        if self._move is None and self._mode == "LAND":
+            self._land_ref_z = max(self._land_ref_z - self.config.land_speed_m_s * dt,
+                                   self._home[2] - self.config.land_below_m)
+            ref[0:2], ref[2] = self._hold[0:2], self._land_ref_z
+            ref[8] = -self.config.land_speed_m_s if ref[2] > self._home[2] - self.config.land_below_m else 0.0
+            ref[5] = self._yaw
+            if on_ground:
+                self._landed_since = t if self._landed_since is None else self._landed_since
+                if t - self._landed_since >= self.config.landed_time_s:
+                    self._disarm(s, events, "landed, disarmed")
+                    return s.copy()
+            else:
+                self._landed_since = None
+        elif self._move is None:
+            ref[0:3], ref[5] = self._hold, self._yaw
+        ref[5] = wrap_pi(ref[5])
+        if not self.config.velocity_feedforward:
+            ref[6:9] = 0.0
+        return ref
+
+    def _move_done(self, s) -> bool:
+        """A takeoff waits until the climb is (nearly) done; other moves end on time."""
+        if self._mode != "TAKEOFF":
+            return True
+        return abs(s[2] - self._move.traj.derivative(np.inf, 0)[2]) <= self.config.takeoff_reached_m
+
+    def _track_mission(self, t, events):
+        if self._mode != "MISSION" or not self._move.seqs:
+            return
+        passed = int(np.searchsorted(self._move.traj.times_s[1:], t, side="right"))
+        if passed > 0 and self._move.seqs[passed - 1] != self._mission_reached:
+            self._mission_reached = self._move.seqs[passed - 1]
+            events.append(f"reached mission item {self._mission_reached}")
+        self._mission_current = self._move.seqs[min(passed, len(self._move.seqs) - 1)]
+
+    def _start_move(self, t, points, yaw, after: str, start=None, seqs=(), speed=None):
+        """Move from the current reference point (or ``start``) through ``points``."""
+        if start is None:
+            start = self._current_ref_pos(t)
+        self._move = _move(start, points, t, speed or self.config.cruise_speed_m_s,
+                           self.config.min_move_s, yaw, seqs)
+        self._after_move = after
+        self._took_off = True
+
+    def _current_ref_pos(self, t) -> np.ndarray:
+        if self._move is not None:
+            return self._move.traj.derivative(t, 0)
+        if self._mode == "LAND":
+            return np.array([self._hold[0], self._hold[1], self._land_ref_z])
+        return self._hold.copy()
+
+    def _enter_hold(self, s):
+        self._mode, self._move, self._hold = "HOLD", None, s[0:3].copy()
+
+    def _enter_land(self, s) -> Verdict:
+        self._land_ref_z = float(min(self._current_ref_pos(self._last_t)[2], s[2]))
+        self._hold = np.array([s[0], s[1], self._land_ref_z])
+        self._mode, self._move, self._landed_since = "LAND", None, None
+        return Verdict(True)
+
+    def _on_ground(self, s) -> bool:
+        return bool(s[2] - self._home[2] <= self.config.landed_height_m and abs(s[8]) <= self.config.landed_speed_m_s)
+
+    def _landed_state(self, s) -> str:
+        if not self._armed:
+            return "ON_GROUND"
+        if self._mode == "TAKEOFF":
+            return "TAKEOFF"
+        if self._mode == "LAND":
+            return "LANDING"
+        return "ON_GROUND" if not self._took_off and self._on_ground(s) else "IN_AIR"
+
+
+def _name(c) -> str:
+    return type(c).__name__.lower() if not isinstance(c, SetMode) else f"mode {c.mode}"

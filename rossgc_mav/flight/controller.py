@@ -1,0 +1,110 @@
+"""The certified control law of one step (paper §III-A, §IV-A), and the map to motor commands.
+
+    s = estimate - reference                       (12,) paper state order, yaw error wrapped
+    u = hover + M^-1 (K s) + pi_NN(s)              (4,) rotor thrusts [N], vehicle motor order
+    thrust = clip(u, min_thrust_N, max_thrust_N)   the motor limits
+    cmd = thrust curve^-1(thrust)                  (4,) normalised commands in [0, 1]
+    controls[motor.output] = cmd                   (16,) actuator channels (HIL_ACTUATOR_CONTROLS)
+
+Thrust curves (vehicle file ``motor_limits.thrust_curve``): "quadratic" thrust = max_thrust cmd^2,
+"linear" thrust = max_thrust cmd. No MAVLink here.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from rossgc_mav.core.model import QuadModel
+from rossgc_mav.core.vehicle import N_INPUT, N_STATE, Vehicle
+
+__all__ = ["ControlOutput", "Controller", "N_CHANNELS", "command_from_thrust", "deviation", "thrust_from_command"]
+
+N_CHANNELS = 16  # HIL_ACTUATOR_CONTROLS.controls
+_YAW = 5
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """One control step. Thrusts [N] and commands are per motor in the vehicle file's order."""
+
+    t_s: float  # control time [s]
+    s: np.ndarray  # (12,) state deviation used, paper order [m, rad, m/s, rad/s]
+    u_pd_N: np.ndarray  # (4,) nominal correction M^-1 K s [N] (the thrust is hover + u_pd + u_nn)
+    u_nn_N: np.ndarray  # (4,) pi_NN(s) applied [N] (zeros when the NN is not engaged)
+    thrust_N: np.ndarray  # (4,) hover + u_pd + u_nn clipped to the motor limits [N]
+    motor_cmd: np.ndarray  # (4,) normalised motor commands in [0, 1]
+    controls: np.ndarray  # (16,) actuator channels: motor_cmd at each motor's output index
+    saturated: bool  # some motor hit a thrust limit
+
+
+def deviation(estimate: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """s = estimate - reference (12,), yaw error wrapped to [-pi, pi)."""
+    s = np.asarray(estimate, dtype=float) - np.asarray(reference, dtype=float)
+    s[_YAW] = (s[_YAW] + np.pi) % (2 * np.pi) - np.pi
+    return s
+
+
+def command_from_thrust(vehicle: Vehicle, thrust_N: np.ndarray) -> np.ndarray:
+    """Normalised command in [0, 1] for rotor thrust [N] (inverse of the vehicle's thrust curve)."""
+    x = np.clip(np.asarray(thrust_N, dtype=float) / vehicle.max_thrust_N, 0.0, 1.0)
+    return np.sqrt(x) if vehicle.thrust_curve == "quadratic" else x
+
+
+def thrust_from_command(vehicle: Vehicle, cmd: np.ndarray) -> np.ndarray:
+    """Rotor thrust [N] for normalised command(s) in [0, 1] (the vehicle's thrust curve)."""
+    c = np.clip(np.asarray(cmd, dtype=float), 0.0, 1.0)
+    return vehicle.max_thrust_N * (c * c if vehicle.thrust_curve == "quadratic" else c)
+
+
+class Controller:
+    """u = hover + M^-1 K s (+ pi_NN(s)), saturated and mapped to actuator channels.
+
+    Parameters
+    ----------
+    model : QuadModel of the flown vehicle (allocation, hover thrust, limits).
+    K : (4, 12) nominal gain, s -> [T - m g, tau_phi, tau_theta, tau_psi] [N, N m].
+    policy : callable (12,) -> (4,) [N], or None for PD only.
+    """
+
+    def __init__(self, model: QuadModel, K: np.ndarray, policy: Callable[[np.ndarray], np.ndarray] | None = None):
+        K = np.asarray(K, dtype=float)
+        if K.shape != (N_INPUT, N_STATE):
+            raise ValueError(f"nominal gain must have shape ({N_INPUT}, {N_STATE}), found {K.shape}")
+        self.model = model
+        self.vehicle = model.vehicle
+        self.policy = policy
+        self._G = model.M_inv @ K  # (4, 12): s -> thrust deviation [N]
+        self._hover = model.hover_thrust.copy()
+        self._lo, self._hi = self.vehicle.min_thrust_N, self.vehicle.max_thrust_N
+        self._outputs = np.array([m.output for m in self.vehicle.motors])
+        self._inv_max = 1.0 / self.vehicle.max_thrust_N
+        self._quadratic = self.vehicle.thrust_curve == "quadratic"
+        self._zero = np.zeros(N_INPUT)
+        self._zero.setflags(write=False)
+
+    @property
+    def has_policy(self) -> bool:
+        return self.policy is not None
+
+    def step(self, t_s: float, s: np.ndarray, use_nn: bool) -> ControlOutput:
+        """One control step at time t_s [s] for the deviation s = :func:`deviation` (12,)."""
+        u_pd = self._G @ s
+        u_nn = self._zero
+        if use_nn and self.policy is not None:
+            out = np.asarray(self.policy(s), dtype=float)
+            if out.shape == (N_INPUT,) and math.isfinite(out.sum()):  # a broken output never reaches the motors
+                u_nn = out
+        u = self._hover + u_pd + u_nn
+        if not math.isfinite(u.sum()):  # non-finite estimate: hold hover rather than send NaN
+            u = self._hover.copy()
+        thrust = np.minimum(np.maximum(u, self._lo), self._hi)
+        cmd = thrust * self._inv_max  # command_from_thrust, inlined: thrust is already in [0, max]
+        if self._quadratic:
+            cmd = np.sqrt(cmd)
+        controls = np.zeros(N_CHANNELS)
+        controls[self._outputs] = cmd
+        return ControlOutput(t_s=float(t_s), s=s, u_pd_N=u_pd, u_nn_N=u_nn, thrust_N=thrust, motor_cmd=cmd,
+                             controls=controls, saturated=bool((u != thrust).any()))

@@ -1,0 +1,207 @@
+"""References for the service: what the state should be at each control step.
+
+A reference is a path r(lam) of positions [m] (paper frame, world NWU) with a yaw [rad]; the
+reference state is [r, 0, 0, yaw, 0 x 6] (the certified loop regulates to a hover point).
+lam advances with time at ``rate`` per second from the first sample on:
+
+- :func:`setpoint`: fixed position/yaw (a step when it is away from the vehicle);
+- :func:`trajectory`: lam = time along a min-snap trajectory; the target is the trajectory's
+  position one control period ahead ("the next sample instant", paper §V-B);
+- :func:`line`: from a start to a target at a speed [m/s] (lam = distance along the line).
+
+A :class:`Governor` (reference governor) advances lam only as far as keeps
+V(estimate - reference) = s^T P s <= fraction * c, so the vehicle stays inside the certified set
+and the NN stays engaged on long moves; when the vehicle lags, the reference waits for it. It
+looks along the path on two grids (vectorised: :meth:`PathReference.positions_at`) and stops
+before the first point that leaves the bound.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from rossgc_mav.flight.controller import deviation
+from rossgc_mav.core.trajectory import TABLE6_TIMES_S, TABLE6_WAYPOINTS_M, Trajectory, min_snap
+from rossgc_mav.core.vehicle import N_STATE
+
+__all__ = ["GOVERNOR_FRACTION", "Governor", "PathReference", "ReferenceSample", "line", "setpoint", "table6",
+           "trajectory"]
+
+GOVERNOR_FRACTION = 0.5  # keep V <= 0.5 c: margin below the monitor's re-engage level 0.8 c
+_GRID = 32  # points per governor grid; two grids resolve (lam_next - lam) / 1024
+
+
+@dataclass(frozen=True)
+class ReferenceSample:
+    t_s: float  # time [s]
+    state: np.ndarray  # (12,) reference state, paper order
+    lam: float  # path parameter reached (s of trajectory time, or m along a line)
+    done: bool  # the path's end has been reached
+
+
+class Governor:
+    """Reference governor on V(s) = s^T P s: keep V(estimate - r(lam)) <= fraction * level."""
+
+    def __init__(self, P: np.ndarray, level: float, fraction: float = GOVERNOR_FRACTION):
+        P = np.asarray(P, dtype=float)
+        if P.shape != (N_STATE, N_STATE):
+            raise ValueError(f"P must have shape ({N_STATE}, {N_STATE}), found {P.shape}")
+        if not 0 < fraction <= 1 or not level > 0:
+            raise ValueError(f"need level > 0 and fraction in (0, 1], found {level}, {fraction}")
+        self.P, self.bound = P, float(level) * float(fraction)
+        self._P_pos = P[0:3, 0:3].copy()
+
+    def V(self, estimate: np.ndarray, ref_state: np.ndarray) -> float:
+        s = deviation(estimate, ref_state)
+        return float(s @ self.P @ s)
+
+    def advance(self, lam: float, lam_next: float, path: "PathReference", estimate: np.ndarray) -> float:
+        """Largest lam' in [lam, lam_next] before the first point where V(estimate - r(lam')) exceeds
+        the bound, to (lam_next - lam) / 1024 (two grids of _GRID points); lam when V(r(lam)) already
+        exceeds it (the reference waits)."""
+        r0 = path.state_at(lam)
+        base = deviation(estimate, r0)
+        Pb = self.P @ base
+        V0 = float(base @ Pb)
+        if V0 > self.bound:
+            return lam
+        p0 = r0[0:3]
+        # r(l) moves only the position: s(l) = base - E (p(l) - p0), so V is a quadratic in p(l) - p0
+
+        def V_at(lams: np.ndarray) -> np.ndarray:
+            d = path.positions_at(lams) - p0
+            return V0 - 2.0 * (d @ Pb[0:3]) + ((d @ self._P_pos) * d).sum(axis=1)
+
+        lo, hi = lam, lam_next
+        for _ in range(2):
+            grid = np.linspace(lo, hi, _GRID + 1)[1:]
+            over = np.nonzero(V_at(grid) > self.bound)[0]
+            if over.size == 0:  # (the first grid) the whole step stays inside
+                return float(hi)
+            k = int(over[0])
+            lo, hi = (lo if k == 0 else float(grid[k - 1])), float(grid[k])
+        return lo
+
+
+class PathReference:
+    """Reference r(lam) with lam advancing at ``rate`` per second (optionally governed).
+
+    Parameters
+    ----------
+    position_at : lam -> (3,) position [m], paper frame.
+    lam_end : end of the path (lam is clamped to it).
+    rate : lam per second when ungoverned (1 for a trajectory's time, a speed [m/s] for a line).
+    yaw_rad : reference yaw [rad].
+    governor : optional :class:`Governor`.
+    positions_at : (k,) lams -> (k, 3) positions, the same path vectorised (for the governor);
+        None: position_at at each lam.
+    """
+
+    def __init__(self, position_at: Callable[[float], np.ndarray], lam_end: float, rate: float,
+                 yaw_rad: float = 0.0, governor: Governor | None = None,
+                 positions_at: Callable[[np.ndarray], np.ndarray] | None = None):
+        if not lam_end >= 0 or not rate > 0:
+            raise ValueError(f"need lam_end >= 0 and rate > 0, found {lam_end}, {rate}")
+        self._pos, self.lam_end, self.rate, self.governor = position_at, float(lam_end), float(rate), governor
+        self._pos_many = positions_at
+        self.yaw_rad = float(yaw_rad)
+        self.lam = 0.0
+        self._t_prev: float | None = None
+
+    def state_at(self, lam: float) -> np.ndarray:
+        s = np.zeros(N_STATE)
+        s[0:3] = self._pos(min(max(lam, 0.0), self.lam_end))
+        s[5] = self.yaw_rad
+        return s
+
+    def positions_at(self, lams: np.ndarray) -> np.ndarray:
+        """(k, 3) positions [m] at the path parameters lams (k,), clamped to [0, lam_end]."""
+        lams = np.clip(np.asarray(lams, dtype=float), 0.0, self.lam_end)
+        if self._pos_many is None:
+            return np.array([self._pos(float(x)) for x in lams]).reshape(-1, 3)
+        return self._pos_many(lams)
+
+    def sample(self, t_s: float, estimate: np.ndarray | None = None) -> ReferenceSample:
+        """Reference at time t_s [s]; the governor (if any) needs the state estimate (12,)."""
+        dt = 0.0 if self._t_prev is None else max(0.0, t_s - self._t_prev)
+        self._t_prev = t_s
+        nxt = min(self.lam + self.rate * dt, self.lam_end)
+        if self.governor is not None and estimate is not None and np.all(np.isfinite(estimate)):
+            self.lam = self.governor.advance(self.lam, nxt, self, estimate)
+        elif self.governor is None:
+            self.lam = nxt
+        return ReferenceSample(t_s=float(t_s), state=self.state_at(self.lam), lam=self.lam,
+                               done=self.lam >= self.lam_end)
+
+    def sample_for(self, t_s: float, est) -> ReferenceSample:
+        """What the control loop calls with its Estimate (the governor sees only a healthy state)."""
+        return self.sample(t_s, est.state if est.healthy else None)
+
+
+def setpoint(position_m, yaw_rad: float = 0.0) -> PathReference:
+    """Fixed position [m] (3,) and yaw [rad]."""
+    p = _vec3(position_m, "setpoint position")
+    return PathReference(lambda lam: p, lam_end=0.0, rate=1.0, yaw_rad=yaw_rad)
+
+
+def line(start_m, target_m, speed_m_s: float, yaw_rad: float = 0.0,
+         governor: Governor | None = None) -> PathReference:
+    """From start_m to target_m (3,) [m] along the straight line at speed_m_s [m/s].
+    start_m None: from the position of the first finite estimate (the reference holds the
+    target until then)."""
+    b = _vec3(target_m, "line target")
+    if start_m is None:
+        return _LineFromHere(b, speed_m_s, yaw_rad, governor)
+    a = _vec3(start_m, "line start")
+    length = float(np.linalg.norm(b - a))
+    u = (b - a) / length if length > 0 else np.zeros(3)
+    one, many = _straight(a, u)
+    return PathReference(one, lam_end=length, rate=speed_m_s, yaw_rad=yaw_rad, governor=governor, positions_at=many)
+
+
+def _straight(a: np.ndarray, u: np.ndarray):
+    """(lam -> a + lam u, lams (k,) -> the same (k, 3)): a straight path, one point and many."""
+    return (lambda lam: a + lam * u), (lambda lams: a + lams[:, None] * u)
+
+
+class _LineFromHere(PathReference):
+    def __init__(self, target: np.ndarray, speed_m_s: float, yaw_rad: float, governor: Governor | None):
+        super().__init__(lambda lam: target, lam_end=0.0, rate=speed_m_s, yaw_rad=yaw_rad, governor=governor)
+        self._target, self._started = target, False
+
+    def sample(self, t_s: float, estimate: np.ndarray | None = None) -> ReferenceSample:
+        if not self._started and estimate is not None and np.all(np.isfinite(estimate[0:3])):
+            self._started = True
+            a, b = np.array(estimate[0:3], dtype=float), self._target
+            self.lam_end = float(np.linalg.norm(b - a))
+            u = (b - a) / self.lam_end if self.lam_end > 0 else np.zeros(3)
+            self._pos, self._pos_many = _straight(a, u)
+            self.lam, self._t_prev = 0.0, t_s
+        return super().sample(t_s, estimate)
+
+
+def trajectory(traj: Trajectory, lookahead_s: float, yaw_rad: float = 0.0,
+               governor: Governor | None = None, offset_m=(0.0, 0.0, 0.0)) -> PathReference:
+    """Along ``traj`` moved by offset_m (3,) [m], targeting its position lookahead_s [s] ahead (one
+    control period: paper §V-B)."""
+    t0, T = float(traj.times_s[0]), traj.duration_s
+    off = _vec3(offset_m, "trajectory offset")
+    return PathReference(lambda lam: traj.derivative(t0 + lam + lookahead_s, 0) + off, lam_end=T, rate=1.0,
+                         yaw_rad=yaw_rad, governor=governor,
+                         positions_at=lambda lams: traj.positions(t0 + lams + lookahead_s) + off)
+
+
+def table6(lookahead_s: float, governor: Governor | None = None, altitude_m: float = 0.0) -> PathReference:
+    """The paper's S-trajectory (Table 6 waypoints through min-snap, all at z = 0), yaw 0, flown
+    altitude_m [m] higher (a vehicle that starts on the ground needs one)."""
+    return trajectory(min_snap(TABLE6_WAYPOINTS_M, TABLE6_TIMES_S), lookahead_s, governor=governor,
+                      offset_m=(0.0, 0.0, altitude_m))
+
+
+def _vec3(x, what: str) -> np.ndarray:
+    a = np.asarray(x, dtype=float).reshape(-1)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{what} must be 3 finite numbers [m], found {x!r}")
+    return a
