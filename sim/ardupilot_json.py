@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-import json
 import logging
 import math
 import select
@@ -34,14 +33,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from rossgc_mav.core import frames
-from rossgc_mav.links.ardupilot import DEFAULT_PORT, PWM_FULL_US, PWM_OFF_US, unpack_servo
+from rossgc_mav.links.ardupilot_wire import DEFAULT_PORT, PWM_FULL_US, PWM_OFF_US, encode_reply, unpack_servo
 from rossgc_mav.core.vehicle import Vehicle
 
 from .plant import AlphaSpec, Plant, TruthState
 from .sensors import SensorModel, SensorNoise
 from .threaded import ThreadedSim
 
-__all__ = ["ArduPilotJsonSim", "JsonSimStats", "encode_reply"]
+__all__ = ["ArduPilotJsonSim", "JsonSimStats"]
 
 log = logging.getLogger(__name__)
 
@@ -62,11 +61,6 @@ class JsonSimStats:
     peer: tuple[str, int] | None  # source of the last good packet
     frame_rate_hz: int | None  # of the last packet
     physics_rate_hz: float
-
-
-def encode_reply(obj: dict) -> bytes:
-    """ArduPilot's framing: "\\n" + compact JSON + "\\n" (ValueError on NaN / inf)."""
-    return ("\n" + json.dumps(obj, separators=(",", ":"), allow_nan=False) + "\n").encode("ascii")
 
 
 class ArduPilotJsonSim(ThreadedSim):

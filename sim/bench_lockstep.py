@@ -14,7 +14,7 @@ import time
 
 from pymavlink import mavutil
 
-from rossgc_mav.flight.controller import command_from_thrust
+from rossgc_mav.core.actuators import command_from_thrust
 from rossgc_mav.core.paths import DEFAULT_VEHICLE
 from rossgc_mav.core.vehicle import load_vehicle
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from rossgc_mav.flight.controller import thrust_from_command
+from rossgc_mav.core.actuators import thrust_from_command
 from rossgc_mav.core.model import QuadModel, eq10
 from rossgc_mav.core.vehicle import N_INPUT, N_STATE, Vehicle
 

@@ -1,22 +1,64 @@
 """The one command line, ``rossgc``. Each subcommand lives in its own module exposing
-``add_arguments(parser)`` and ``run(args) -> int``; only the chosen one is imported, so that
-``rossgc fly`` never pays for (or needs) torch or cvxpy."""
+``add_arguments(parser)`` and ``run(args) -> int``; only the chosen one is imported (by its loader
+below), so that ``rossgc fly`` never pays for (or needs) torch or cvxpy."""
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
+from types import ModuleType
+from typing import Callable
 
-# name: (module, one-line help)
-SUBCOMMANDS = {
-    "fly": ("rossgc_mav.apps.fly", "built-in SITL + service on loopback: fly the step and S-trajectory, print a table"),
-    "serve": ("rossgc_mav.apps.serve", "run the flight-control service against a simulator link"),
-    "sitl": ("sim.sitl_cli", "run the built-in SITL plant (PX4 simulator protocol)"),
-    "certify": ("certify.cli_certify", "search (L*, S*) and write a checked certificate"),
-    "check": ("certify.cli_check", "independently check a certificate file"),
-    "lipschitz": ("certify.cli_lipschitz", "Lipschitz estimates of a policy file"),
-    "train": ("rossgc_mav.apps.train", "train the NN policy with PPO and export a scaled .npz"),
-    "report": ("rossgc_mav.apps.report", "plots (PNG) from a flight log (.mcap)"),
+
+def _fly() -> ModuleType:
+    from rossgc_mav.apps import fly
+    return fly
+
+
+def _serve() -> ModuleType:
+    from rossgc_mav.apps import serve
+    return serve
+
+
+def _sitl() -> ModuleType:
+    from sim import sitl_cli
+    return sitl_cli
+
+
+def _certify() -> ModuleType:
+    from certify import cli_certify
+    return cli_certify
+
+
+def _check() -> ModuleType:
+    from certify import cli_check
+    return cli_check
+
+
+def _lipschitz() -> ModuleType:
+    from certify import cli_lipschitz
+    return cli_lipschitz
+
+
+def _train() -> ModuleType:
+    from rossgc_mav.apps import train
+    return train
+
+
+def _report() -> ModuleType:
+    from rossgc_mav.apps import report
+    return report
+
+
+# name: (loader of the subcommand's module, one-line help)
+SUBCOMMANDS: dict[str, tuple[Callable[[], ModuleType], str]] = {
+    "fly": (_fly, "built-in SITL + service on loopback: fly the step and S-trajectory, print a table"),
+    "serve": (_serve, "run the flight-control service against a simulator link"),
+    "sitl": (_sitl, "run the built-in SITL plant (PX4 simulator protocol)"),
+    "certify": (_certify, "search (L*, S*) and write a checked certificate"),
+    "check": (_check, "independently check a certificate file"),
+    "lipschitz": (_lipschitz, "Lipschitz estimates of a policy file"),
+    "train": (_train, "train the NN policy with PPO and export a scaled .npz"),
+    "report": (_report, "plots (PNG) from a flight log (.mcap)"),
 }
 
 
@@ -33,8 +75,9 @@ def main(argv: list[str] | None = None) -> int:
         _top_parser().parse_args(argv[:1] or ["--help"])
         return 2
     name, rest = argv[0], argv[1:]
-    module = importlib.import_module(SUBCOMMANDS[name][0])
-    parser = argparse.ArgumentParser(prog=f"rossgc {name}", description=SUBCOMMANDS[name][1])
+    load, help_text = SUBCOMMANDS[name]
+    module = load()
+    parser = argparse.ArgumentParser(prog=f"rossgc {name}", description=help_text)
     module.add_arguments(parser)
     args = parser.parse_args(rest)
     return int(module.run(args) or 0)

@@ -6,38 +6,23 @@
     cmd = thrust curve^-1(thrust)                  (4,) normalised commands in [0, 1]
     controls[motor.output] = cmd                   (16,) actuator channels (HIL_ACTUATOR_CONTROLS)
 
-Thrust curves (vehicle file ``motor_limits.thrust_curve``): "quadratic" thrust = max_thrust cmd^2,
-"linear" thrust = max_thrust cmd. No MAVLink here.
+The thrust curve is the vehicle's (rossgc_mav.core.actuators). No MAVLink here.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
 from rossgc_mav.core.model import QuadModel
-from rossgc_mav.core.vehicle import N_INPUT, N_STATE, Vehicle
+from rossgc_mav.core.vehicle import N_INPUT, N_STATE
+from rossgc_mav.core.actuators import N_CHANNELS
+from rossgc_mav.flight.messages import ControlOutput
 
-__all__ = ["ControlOutput", "Controller", "N_CHANNELS", "command_from_thrust", "deviation", "thrust_from_command"]
+__all__ = ["Controller", "deviation"]
 
-N_CHANNELS = 16  # HIL_ACTUATOR_CONTROLS.controls
 _YAW = 5
-
-
-@dataclass(frozen=True)
-class ControlOutput:
-    """One control step. Thrusts [N] and commands are per motor in the vehicle file's order."""
-
-    t_s: float  # control time [s]
-    s: np.ndarray  # (12,) state deviation used, paper order [m, rad, m/s, rad/s]
-    u_pd_N: np.ndarray  # (4,) nominal correction M^-1 K s [N] (the thrust is hover + u_pd + u_nn)
-    u_nn_N: np.ndarray  # (4,) pi_NN(s) applied [N] (zeros when the NN is not engaged)
-    thrust_N: np.ndarray  # (4,) hover + u_pd + u_nn clipped to the motor limits [N]
-    motor_cmd: np.ndarray  # (4,) normalised motor commands in [0, 1]
-    controls: np.ndarray  # (16,) actuator channels: motor_cmd at each motor's output index
-    saturated: bool  # some motor hit a thrust limit
 
 
 def deviation(estimate: np.ndarray, reference: np.ndarray) -> np.ndarray:
@@ -45,18 +30,6 @@ def deviation(estimate: np.ndarray, reference: np.ndarray) -> np.ndarray:
     s = np.asarray(estimate, dtype=float) - np.asarray(reference, dtype=float)
     s[_YAW] = (s[_YAW] + np.pi) % (2 * np.pi) - np.pi
     return s
-
-
-def command_from_thrust(vehicle: Vehicle, thrust_N: np.ndarray) -> np.ndarray:
-    """Normalised command in [0, 1] for rotor thrust [N] (inverse of the vehicle's thrust curve)."""
-    x = np.clip(np.asarray(thrust_N, dtype=float) / vehicle.max_thrust_N, 0.0, 1.0)
-    return np.sqrt(x) if vehicle.thrust_curve == "quadratic" else x
-
-
-def thrust_from_command(vehicle: Vehicle, cmd: np.ndarray) -> np.ndarray:
-    """Rotor thrust [N] for normalised command(s) in [0, 1] (the vehicle's thrust curve)."""
-    c = np.clip(np.asarray(cmd, dtype=float), 0.0, 1.0)
-    return vehicle.max_thrust_N * (c * c if vehicle.thrust_curve == "quadratic" else c)
 
 
 class Controller:

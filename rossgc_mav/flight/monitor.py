@@ -15,9 +15,9 @@ severity) for the log and STATUSTEXT. Pure: time comes in as an argument.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from rossgc_mav.flight.messages import MonitorDecision
 
-__all__ = ["Mode", "MonitorDecision", "Monitor", "REENGAGE_FRACTION", "SEVERITY_WARNING", "SEVERITY_INFO"]
+__all__ = ["Mode", "Monitor", "REENGAGE_FRACTION", "SEVERITY_WARNING", "SEVERITY_INFO"]
 
 REENGAGE_FRACTION = 0.8  # re-engage the NN below 0.8 c
 SEVERITY_WARNING = 4  # MAV_SEVERITY_WARNING
@@ -30,18 +30,6 @@ class Mode:
     NN = "PD+NN"  # certified NN engaged
     FALLBACK = "PD-only"  # NN available but switched off
     PD_ONLY = "PD (no policy)"  # no policy loaded
-
-
-@dataclass(frozen=True)
-class MonitorDecision:
-    t_s: float  # decision time [s]
-    use_nn: bool
-    mode: str  # one of Mode.*
-    V: float  # s^T P s
-    level: float  # c
-    V_over_c: float
-    event: str | None  # text of the transition made at this step, else None
-    severity: int  # MAV_SEVERITY of the event (meaningless without one)
 
 
 class Monitor:

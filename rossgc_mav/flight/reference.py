@@ -17,7 +17,6 @@ before the first point that leaves the bound.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -25,20 +24,12 @@ import numpy as np
 from rossgc_mav.flight.controller import deviation
 from rossgc_mav.core.trajectory import TABLE6_TIMES_S, TABLE6_WAYPOINTS_M, Trajectory, min_snap
 from rossgc_mav.core.vehicle import N_STATE
+from rossgc_mav.flight.messages import ReferenceSample
 
-__all__ = ["GOVERNOR_FRACTION", "Governor", "PathReference", "ReferenceSample", "line", "setpoint", "table6",
-           "trajectory"]
+__all__ = ["GOVERNOR_FRACTION", "Governor", "PathReference", "line", "setpoint", "table6", "trajectory"]
 
 GOVERNOR_FRACTION = 0.5  # keep V <= 0.5 c: margin below the monitor's re-engage level 0.8 c
 _GRID = 32  # points per governor grid; two grids resolve (lam_next - lam) / 1024
-
-
-@dataclass(frozen=True)
-class ReferenceSample:
-    t_s: float  # time [s]
-    state: np.ndarray  # (12,) reference state, paper order
-    lam: float  # path parameter reached (s of trajectory time, or m along a line)
-    done: bool  # the path's end has been reached
 
 
 class Governor:

@@ -20,28 +20,15 @@ from typing import Callable
 import numpy as np
 
 from rossgc_mav.artifacts.certificate import Certificate
-from rossgc_mav.flight.controller import ControlOutput, Controller, deviation
-from rossgc_mav.flight.estimation.estimators import Estimate
-from rossgc_mav.flight.monitor import Monitor, MonitorDecision, REENGAGE_FRACTION, SEVERITY_INFO, SEVERITY_WARNING
+from rossgc_mav.flight.controller import Controller, deviation
+from rossgc_mav.flight.monitor import Monitor, REENGAGE_FRACTION, SEVERITY_INFO, SEVERITY_WARNING
 from rossgc_mav.links.px4 import Px4Link, Received
-from rossgc_mav.flight.reference import PathReference, ReferenceSample
+from rossgc_mav.flight.reference import PathReference
+from rossgc_mav.flight.messages import StepRecord
 
-__all__ = ["ControlLoop", "FlightService", "ServiceSummary", "StepRecord"]
+__all__ = ["ControlLoop", "FlightService", "ServiceSummary"]
 
 _SEVERITY_NOTICE = 5
-
-
-@dataclass(frozen=True)
-class StepRecord:
-    """Everything one control step decided."""
-
-    t_s: float
-    estimate: Estimate
-    reference: ReferenceSample
-    V: float  # s^T P s (NaN without a certificate)
-    decision: MonitorDecision
-    control: ControlOutput
-    truth: np.ndarray | None  # (12,) simulator truth when a truth source is given (SITL)
 
 
 class ControlLoop:

@@ -12,7 +12,7 @@ import numpy as np
 
 from rossgc_mav.flight.commander import Commander, CommanderConfig, CommanderInputs
 from rossgc_mav.gcs.face import GcsFace, Telemetry
-from rossgc_mav.flight.reference import ReferenceSample
+from rossgc_mav.flight.messages import ReferenceSample
 
 __all__ = ["CommandedReference"]
 

@@ -26,27 +26,22 @@ import logging
 import math
 import select
 import socket
-import struct
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from rossgc_mav.flight.controller import N_CHANNELS
-from rossgc_mav.flight.estimation.estimators import ImuMeasurement
+from rossgc_mav.core.actuators import N_CHANNELS
+from rossgc_mav.flight.messages import ImuMeasurement
 from rossgc_mav.core.frames import FLIP, quat_from_euler
-from rossgc_mav.links.px4 import _MAX_ACCEL_M_S2, _MAX_GYRO_RAD_S, _MAX_RANGE_M, Decoder, Received
+from rossgc_mav.links.plausibility import MAX_ACCEL_M_S2, MAX_GYRO_RAD_S, MAX_RANGE_M
+from rossgc_mav.links.px4 import Decoder, Received
+from rossgc_mav.links.ardupilot_wire import DEFAULT_PORT, PWM_OFF_US, pack_servo, pwm_from_controls
 
-__all__ = ["ArduPilotJsonLink", "JsonDecoder", "JsonReply", "ServoPacket", "DEFAULT_PORT", "SERVO_MAGIC",
-           "SERVO_MAGIC_32", "SIM_SCHEME", "pack_servo", "parse_sim", "pwm_from_controls", "unpack_servo"]
+__all__ = ["ArduPilotJsonLink", "JsonDecoder", "JsonReply", "SIM_SCHEME", "parse_sim"]
 
 log = logging.getLogger(__name__)
 
-DEFAULT_PORT = 9002
-SERVO_MAGIC = 18458  # 16 channels
-SERVO_MAGIC_32 = 29569  # 32 channels (ArduPilot's SERVO_32_ENABLE)
-_SERVO_FORMAT = {SERVO_MAGIC: struct.Struct("<HHI16H"), SERVO_MAGIC_32: struct.Struct("<HHI32H")}
-PWM_OFF_US, PWM_FULL_US = 1000, 2000
 RESEND_S = 1.0  # ArduPilot resends its frame after about a second without a reply
 SIM_SCHEME = "ardupilot-json"  # `rossgc serve --sim ardupilot-json:127.0.0.1:9002`
 
@@ -65,44 +60,6 @@ def parse_sim(text: str) -> tuple[str, int] | None:
     if not 0 < addr[1] < 65536:
         raise ValueError(f"{text!r}: port {addr[1]} out of range")
     return addr
-
-
-@dataclass(frozen=True)
-class ServoPacket:
-    """One decoded servo packet."""
-
-    frame_rate_hz: int  # physics step the backend takes per new frame = 1 / frame_rate_hz
-    frame_count: int
-    pwm_us: tuple[int, ...]  # 16 or 32 channels
-
-
-def pack_servo(frame_rate_hz: int, frame_count: int, pwm_us) -> bytes:
-    """The 40-byte (16 channels) or 72-byte (32 channels) servo packet."""
-    pwm = [int(p) for p in pwm_us]
-    magic = SERVO_MAGIC if len(pwm) == 16 else SERVO_MAGIC_32
-    return _SERVO_FORMAT[magic].pack(magic, frame_rate_hz, frame_count & 0xFFFFFFFF, *pwm)
-
-
-def unpack_servo(data: bytes) -> ServoPacket:
-    """Decode a servo packet; ValueError naming what is wrong."""
-    if len(data) < 2:
-        raise ValueError(f"servo packet of {len(data)} bytes")
-    magic = struct.unpack_from("<H", data)[0]
-    fmt = _SERVO_FORMAT.get(magic)
-    if fmt is None:
-        raise ValueError(f"servo packet magic {magic}, expected {SERVO_MAGIC} or {SERVO_MAGIC_32}")
-    if len(data) != fmt.size:
-        raise ValueError(f"servo packet of {len(data)} bytes, magic {magic} needs {fmt.size}")
-    _, rate, count, *pwm = fmt.unpack(data)
-    if rate == 0:
-        raise ValueError("servo packet frame_rate 0")
-    return ServoPacket(rate, count, tuple(pwm))
-
-
-def pwm_from_controls(controls) -> list[int]:
-    """PWM [us] of normalised commands in [0, 1] (NaN = off): 1000 + 1000 * command."""
-    c = np.nan_to_num(np.clip(np.asarray(controls, dtype=float), 0.0, 1.0), nan=0.0)
-    return [int(round(PWM_OFF_US + (PWM_FULL_US - PWM_OFF_US) * x)) for x in c]
 
 
 @dataclass(frozen=True)
@@ -163,10 +120,10 @@ class JsonDecoder(Decoder):
             q = quat_from_euler(*_vector(obj, "attitude", 3))
         else:
             raise ValueError("neither 'quaternion' nor 'attitude'")
-        if np.abs(accel).max() > _MAX_ACCEL_M_S2 or np.abs(gyro).max() > _MAX_GYRO_RAD_S:
+        if np.abs(accel).max() > MAX_ACCEL_M_S2 or np.abs(gyro).max() > MAX_GYRO_RAD_S:
             self.count("JSON: IMU out of range")
             return []
-        if np.abs(pos).max() > _MAX_RANGE_M:
+        if np.abs(pos).max() > MAX_RANGE_M:
             self.count("JSON: position out of range")
             return []
         t = float(t)

@@ -26,9 +26,10 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from rossgc_mav.flight.estimation.estimators import GpsMeasurement, ImuMeasurement, StateMeasurement
+from rossgc_mav.flight.messages import GpsMeasurement, ImuMeasurement, StateMeasurement
 from rossgc_mav.core.frames import FLIP, dcm_from_quat, euler_from_quat
 from rossgc_mav.core.geodetic import GeoOrigin
+from rossgc_mav.links.plausibility import ALT_RANGE_M, MAX_ACCEL_M_S2, MAX_GYRO_RAD_S, MAX_MAG_GAUSS, MAX_RANGE_M, MAX_SPEED_M_S
 from rossgc_mav.links.polling import wait_readable
 
 __all__ = ["Decoder", "Px4Link", "Received", "MAV_MODE_FLAG_SAFETY_ARMED", "MAV_MODE_FLAG_HIL_ENABLED"]
@@ -43,13 +44,6 @@ _MAV_AUTOPILOT_GENERIC = 0
 _MAV_STATE_ACTIVE = 4
 _MAV_FRAME_LOCAL_NED, _MAV_FRAME_BODY_FRD = 1, 12
 
-# plausibility limits (a consumer-grade IMU saturates well below these)
-_MAX_ACCEL_M_S2 = 16 * 9.81
-_MAX_GYRO_RAD_S = 35.0
-_MAX_MAG_GAUSS = 4.0
-_MAX_SPEED_M_S = 100.0
-_MAX_RANGE_M = 100e3  # from home
-_ALT_RANGE_M = (-1000.0, 20000.0)
 _FIX_3D = 3
 MAX_TIME_S = 2.0 ** 53 * 1e-6  # time_usec beyond 2^53 is not exact as a float (and 285 years of uptime)
 TIME_JUMP_S = 1.0  # a forward jump larger than this needs a confirming sample
@@ -142,7 +136,7 @@ class Decoder:
     def _hil_sensor(self, m) -> Received:
         acc = (m.xacc, m.yacc, m.zacc)
         gyr = (m.xgyro, m.ygyro, m.zgyro)
-        if not _finite(*acc, *gyr) or max(map(abs, acc)) > _MAX_ACCEL_M_S2 or max(map(abs, gyr)) > _MAX_GYRO_RAD_S:
+        if not _finite(*acc, *gyr) or max(map(abs, acc)) > MAX_ACCEL_M_S2 or max(map(abs, gyr)) > MAX_GYRO_RAD_S:
             return self._drop("HIL_SENSOR: IMU out of range")
         t = m.time_usec * 1e-6
         why = self._time_ok("imu", t)
@@ -152,11 +146,11 @@ class Decoder:
             return self._drop(f"HIL_SENSOR: time {why}")
         mag = None
         magv = (m.xmag, m.ymag, m.zmag)
-        if m.fields_updated & _MAG_BITS and _finite(*magv) and max(map(abs, magv)) <= _MAX_MAG_GAUSS:
+        if m.fields_updated & _MAG_BITS and _finite(*magv) and max(map(abs, magv)) <= MAX_MAG_GAUSS:
             mag = FLIP * np.array(magv, dtype=float)
         baro = None
         if m.fields_updated & _PRESSURE_ALT_BIT and _finite(m.pressure_alt) and \
-                _ALT_RANGE_M[0] < m.pressure_alt < _ALT_RANGE_M[1]:
+                ALT_RANGE_M[0] < m.pressure_alt < ALT_RANGE_M[1]:
             baro = float(m.pressure_alt)
         return Received("imu", ImuMeasurement(t_s=t, gyro_rad_s=FLIP * np.array(gyr, dtype=float),
                                               specific_force_m_s2=FLIP * np.array(acc, dtype=float),
@@ -164,16 +158,16 @@ class Decoder:
 
     def _geodetic(self, lat_e7: int, lon_e7: int, alt_mm: int):
         lat, lon, alt = lat_e7 * 1e-7, lon_e7 * 1e-7, alt_mm * 1e-3
-        if not (-90 <= lat <= 90 and -180 <= lon <= 180 and _ALT_RANGE_M[0] < alt < _ALT_RANGE_M[1]):
+        if not (-90 <= lat <= 90 and -180 <= lon <= 180 and ALT_RANGE_M[0] < alt < ALT_RANGE_M[1]):
             return None
         pos = self._home_for(lat, lon, alt).to_local(lat, lon, alt)
-        return pos if np.abs(pos).max() <= _MAX_RANGE_M else None
+        return pos if np.abs(pos).max() <= MAX_RANGE_M else None
 
     def _hil_gps(self, m) -> Received:
         if m.fix_type < _FIX_3D:
             return self._drop("HIL_GPS: no 3D fix")
         vel = FLIP * np.array([m.vn, m.ve, m.vd], dtype=float) * 0.01
-        if np.abs(vel).max() > _MAX_SPEED_M_S:
+        if np.abs(vel).max() > MAX_SPEED_M_S:
             return self._drop("HIL_GPS: velocity out of range")
         pos = self._geodetic(m.lat, m.lon, m.alt)
         if pos is None:
@@ -193,8 +187,8 @@ class Decoder:
         rates = FLIP * np.asarray(rates_frd, dtype=float)
         if not (np.all(np.isfinite(q)) and abs(np.linalg.norm(q) - 1.0) < 0.1):
             return self._drop(f"{kind}: quaternion not unit")
-        if not (np.all(np.isfinite(vel)) and np.all(np.isfinite(rates))) or np.abs(vel).max() > _MAX_SPEED_M_S \
-                or np.abs(rates).max() > _MAX_GYRO_RAD_S:
+        if not (np.all(np.isfinite(vel)) and np.all(np.isfinite(rates))) or np.abs(vel).max() > MAX_SPEED_M_S \
+                or np.abs(rates).max() > MAX_GYRO_RAD_S:
             return self._drop(f"{kind}: velocity or rate out of range")
         why = self._time_ok("state", t)
         if why:
@@ -214,7 +208,7 @@ class Decoder:
         if m.frame_id != _MAV_FRAME_LOCAL_NED or m.child_frame_id != _MAV_FRAME_BODY_FRD:
             return self._drop("ODOMETRY: frames other than LOCAL_NED / BODY_FRD")
         ned = np.array([m.x, m.y, m.z], dtype=float)
-        if not np.all(np.isfinite(ned)) or np.abs(ned).max() > _MAX_RANGE_M:
+        if not np.all(np.isfinite(ned)) or np.abs(ned).max() > MAX_RANGE_M:
             return self._drop("ODOMETRY: position out of range")
         # velocity is in the child (body FRD) frame: rotate to NED with the attitude
         q = np.asarray(m.q, dtype=float)
@@ -226,12 +220,12 @@ class Decoder:
 
     def _attitude(self, m) -> Received:
         v = np.array([m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed], dtype=float)
-        return self._partial_state("ATTITUDE", "attitude", m, v, (3, 4, 5, 9, 10, 11), 2 * math.pi, _MAX_GYRO_RAD_S)
+        return self._partial_state("ATTITUDE", "attitude", m, v, (3, 4, 5, 9, 10, 11), 2 * math.pi, MAX_GYRO_RAD_S)
 
     def _local_position_ned(self, m) -> Received:
         v = np.array([m.x, m.y, m.z, m.vx, m.vy, m.vz], dtype=float)
-        return self._partial_state("LOCAL_POSITION_NED", "local_position", m, v, (0, 1, 2, 6, 7, 8), _MAX_RANGE_M,
-                                   _MAX_SPEED_M_S)
+        return self._partial_state("LOCAL_POSITION_NED", "local_position", m, v, (0, 1, 2, 6, 7, 8), MAX_RANGE_M,
+                                   MAX_SPEED_M_S)
 
     def _partial_state(self, kind: str, stream: str, m, v: np.ndarray, index: tuple, lim_first: float,
                        lim_second: float) -> Received:

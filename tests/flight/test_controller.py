@@ -1,7 +1,9 @@
 import numpy as np
 import pytest
 
-from rossgc_mav.flight.controller import Controller, command_from_thrust, deviation, thrust_from_command
+from rossgc_mav.flight.controller import Controller, deviation
+
+from rossgc_mav.core.actuators import command_from_thrust, thrust_from_command
 from rossgc_mav.core.model import QuadModel, nominal_gain
 from rossgc_mav.core.paths import DEFAULT_VEHICLE
 from rossgc_mav.core.vehicle import parse_vehicle

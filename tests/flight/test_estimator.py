@@ -7,7 +7,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from rossgc_mav.flight.controller import Controller, deviation
-from rossgc_mav.flight.estimation.estimators import GpsMeasurement, InsEkf, StateKf, make_estimator
+from rossgc_mav.flight.estimation.estimators import InsEkf, StateKf, make_estimator
+from rossgc_mav.flight.messages import GpsMeasurement
 from rossgc_mav.core.frames import state_to_ned
 from rossgc_mav.core.geodetic import PX4_SITL_ORIGIN
 from rossgc_mav.core.model import nominal_gain

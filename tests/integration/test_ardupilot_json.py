@@ -14,14 +14,17 @@ import pytest
 
 from rossgc_mav.apps import cli
 from rossgc_mav.flight import reference as refmod
-from rossgc_mav.links.ardupilot import ArduPilotJsonLink, pack_servo, parse_sim, pwm_from_controls, unpack_servo
-from rossgc_mav.flight.controller import Controller, command_from_thrust
+from rossgc_mav.links.ardupilot import ArduPilotJsonLink, parse_sim
+from rossgc_mav.links.ardupilot_wire import pack_servo, pwm_from_controls, unpack_servo
+from rossgc_mav.flight.controller import Controller
+from rossgc_mav.core.actuators import command_from_thrust
 from rossgc_mav.flight.estimation.estimators import StateKf, make_estimator
 from rossgc_mav.core.paths import DEFAULT_VEHICLE, VEHICLES
 from rossgc_mav.apps.serve import load_setup
 from rossgc_mav.flight.service import ControlLoop, FlightService
 from rossgc_mav.core.vehicle import load_vehicle
-from sim.ardupilot_json import ArduPilotJsonSim, encode_reply
+from sim.ardupilot_json import ArduPilotJsonSim
+from rossgc_mav.links.ardupilot_wire import encode_reply
 from sim.plant import AlphaSpec
 
 G = 9.807

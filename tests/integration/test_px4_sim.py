@@ -8,7 +8,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from rossgc_mav.core import frames
-from rossgc_mav.flight.controller import command_from_thrust
+from rossgc_mav.core.actuators import command_from_thrust
 from rossgc_mav.core.geodetic import PX4_SITL_ORIGIN
 from sim.plant import AlphaSpec
 from sim.px4_sim import SIM_COMPONENT_ID, Px4Sim

@@ -6,7 +6,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
-from rossgc_mav.flight.controller import command_from_thrust
+from rossgc_mav.core.actuators import command_from_thrust
 from sim.px4_sim import SIM_COMPONENT_ID, Px4Sim
 from sim.sensors import SensorNoise
 

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from rossgc_mav.flight.controller import command_from_thrust
+from rossgc_mav.core.actuators import command_from_thrust
 from sim.plant import AlphaSpec, Plant
 
 Z10 = np.array([0, 0, 10.0, 0, 0, 0, 0, 0, 0, 0, 0, 0])

@@ -44,56 +44,15 @@ from numba import njit
 
 from rossgc_mav.core.frames import dcm_from_quat, dcm_into, quat_from_euler, wrap_pi
 from rossgc_mav.core.vehicle import N_STATE
+from rossgc_mav.flight.messages import Estimate, GpsMeasurement, ImuMeasurement, StateMeasurement
 
-__all__ = ["Estimate", "EkfNoise", "GpsMeasurement", "HealthLimits", "ImuMeasurement", "InsEkf",
-           "StateKf", "StateMeasurement", "make_estimator"]
+__all__ = ["EkfNoise", "HealthLimits", "InsEkf", "StateKf", "make_estimator"]
 
 _CHI2_999 = {1: 10.83, 6: 22.46}  # chi-square 99.9 % quantiles by degrees of freedom
 _NX = 16  # error states
 _P0 = np.diag([100.0] * 3 + [4.0] * 3 + [0.05] * 3 + [1e-4] * 3 + [0.05] * 3 + [1.0])  # initial error covariance
 _MAX_SUBSTEP_S = 0.01
 _MAX_GAP_S = 1.0  # longer IMU gaps are not propagated through (the filter goes unhealthy on age)
-
-
-@dataclass(frozen=True)
-class ImuMeasurement:
-    """One HIL_SENSOR in the paper frame."""
-
-    t_s: float  # sample time [s]
-    gyro_rad_s: np.ndarray  # (3,) body FLU angular rate
-    specific_force_m_s2: np.ndarray  # (3,) body FLU (level at rest: (0, 0, +g))
-    mag_gauss: np.ndarray | None  # (3,) body FLU, None when not updated
-    baro_alt_m: float | None  # pressure altitude, z up (AMSL) [m], None when not updated
-
-
-@dataclass(frozen=True)
-class GpsMeasurement:
-    """One GPS fix in the paper frame, relative to the link's home."""
-
-    t_s: float
-    pos_m: np.ndarray  # (3,) world NWU [m]
-    vel_m_s: np.ndarray  # (3,) world NWU [m/s]
-    pos_std_m: tuple[float, float]  # (horizontal, vertical) [m]
-
-
-@dataclass(frozen=True)
-class StateMeasurement:
-    """Measured components ``index`` of the 12-state (paper order) with standard deviations."""
-
-    t_s: float
-    index: np.ndarray  # (k,) int, into x y z phi theta psi vx vy vz p q r
-    values: np.ndarray  # (k,)
-    std: np.ndarray  # (k,)
-
-
-@dataclass(frozen=True)
-class Estimate:
-    t_s: float  # time the estimate is for [s]
-    state: np.ndarray  # (12,) paper order [m, rad, m/s, rad/s]
-    cov_diag: np.ndarray  # (12,) variances of state
-    healthy: bool
-    age_s: float  # age of the oldest measurement stream the filter needs [s]
-    reason: str  # why not healthy ("" when healthy)
 
 
 @dataclass(frozen=True)

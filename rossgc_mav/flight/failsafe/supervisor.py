@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rossgc_mav.flight.failsafe.policy import Action, Failsafe, FailsafeConfig, FailsafeDecision, FailsafeInputs, failsafe_reference
-from rossgc_mav.flight.reference import ReferenceSample
+from rossgc_mav.flight.messages import ReferenceSample
 
 __all__ = ["FailsafeStep", "FailsafeSupervisor"]
 
