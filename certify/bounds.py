@@ -2,17 +2,12 @@
 (paper §III-C): elementwise bounds of J_zeta = [d zeta/d s, d zeta/d u_NN] (12 x 16) over the
 state box S, u_NN in U_{L,S} = {||u_NN||_2 <= L ||s||_2} and the alpha box.
 
-One analytic expression of J_zeta (:func:`jacobian_entries`, checked against finite differences
-of the model in tests) is evaluated two ways:
-- ``sound``: interval arithmetic over a subdivision of the (phi, theta, psi, p, q, r) box;
-- ``sampled``: dense sampling plus local search, *unsound* (a lower estimate of the ranges).
-
-``structured=True`` takes out of the per-entry bounds every term of the form
-sigma(s, alpha) * (c . v) with one scalar sigma per row (a :class:`Channel`): alpha_k [K_k, M_k] / I_k
-in rows 8-11 (I_0 = m), and the thrust-tilt products (1 + alpha_1) g_i(angles) (K_0 s + M_0 u) / m in
-rows 6-8 (g_i = third column of R). The LMI carries each as one structured scalar uncertainty;
-per-entry bounds would instead widen the angle columns by the whole thrust range.
-Assumes the alpha model "thrust_deviation" (zeta(0, 0, alpha) = 0).
+One analytic J_zeta (:func:`jacobian_entries`) bounded by interval arithmetic (:func:`sound_bounds`)
+or, unsoundly, by sampling (:func:`sampled_bounds`). ``structured=True`` leaves out of the entries
+the terms sigma(s, alpha) (c . v) with one scalar sigma per row (:class:`Channel`: the alpha_k rows
+8-11 and the thrust-tilt rows 6-8), which the LMI carries as scalar uncertainties instead of
+widening the angle columns by the whole thrust range. Assumes the alpha model "thrust_deviation"
+(zeta(0, 0, alpha) = 0).
 """
 from __future__ import annotations
 
@@ -166,7 +161,7 @@ def _thrust_deviation_range(model, K, box_lo, box_hi, L, a1, s_int: dict) -> Int
 SPLIT_STATES = (3, 4, 5, 9, 10, 11)  # phi theta psi p q r: the variables J_zeta depends on
 
 
-def sound_bounds(model: QuadModel, K: np.ndarray, box_lo, box_hi, L: float, alpha_lo, alpha_hi,
+def sound_bounds(model: QuadModel, K: np.ndarray, box_lo, box_hi, L: float, alpha_lo, alpha_hi, *,
                  structured: bool = False, splits: int = 4, secant: bool = False,
                  t_pieces: int = 16) -> SectorBounds:
     """Interval-arithmetic sector bounds, each of the 6 variables split into ``splits`` pieces.
@@ -265,7 +260,7 @@ def evaluate_secant(model, K, s, u, alpha, structured=False) -> np.ndarray:
     return sum(w * evaluate_jacobian(model, K, t * s, t * u, alpha, structured) for t, w in zip(GAUSS_T, GAUSS_W))
 
 
-def sampled_bounds(model: QuadModel, K: np.ndarray, box_lo, box_hi, L: float, alpha_lo, alpha_hi,
+def sampled_bounds(model: QuadModel, K: np.ndarray, box_lo, box_hi, L: float, alpha_lo, alpha_hi, *,
                    structured: bool = False, n: int = 100_000, refine_iters: int = 30,
                    seed: int = 0, secant: bool = False) -> SectorBounds:
     """UNSOUND: min/max of J_zeta (or of the secant matrix) over samples, refined by a random

@@ -1,15 +1,6 @@
-"""Independent check of a certificate. Shares no code with the LMI path (bounds.py, lmi.py,
-search.py); it uses only the model (rossgc_mav.core.model) and the certificate's numbers.
-
-(a) eq. (9) re-assembled in the paper's own (uncentred) form from P and the stored multipliers
-    and sector bounds, tested for negative definiteness; the stored sector bounds themselves
-    re-checked on samples with finite-difference Jacobians of the model f;
-(b) a search over linear maps u_NN = G s, ||G||_2 <= L, and alpha vertices, maximising
-    max Re eig(A(alpha) + B(alpha) G): any value >= 0 refutes the certificate;
-(c) >= 1e5 states sampled in the level set with random alpha (and vertices), checking
-    V_dot < 0 with the nonlinear f for the worst u_NN with ||u_NN|| <= L ||s|| (closed form:
-    f is affine in u) and for random L-Lipschitz maps (linear and ReLU); plus the level set
-    inside the box and every motor inside its limits there.
+"""Independent check of a certificate (:func:`check_certificate`). Shares no code with the LMI
+path (bounds.py, lmi.py, search.py, variants.py); it uses only the model
+(rossgc_mav.core.model) and the certificate's numbers.
 """
 from __future__ import annotations
 
@@ -280,6 +271,43 @@ def _vdot_worst(model, K, P, s, alpha, L):
 
 def check_certificate(cert: Certificate, n_samples: int = 100_000, n_bound_samples: int = 4000,
                       seed: int = 0, progress=None) -> CheckReport:
+    """Re-verify a certificate from its numbers and the model alone.
+
+    Parameters
+    ----------
+    cert : Certificate
+        P (12, 12), level c, box_lower/box_upper (12,) [m, rad, m/s, rad/s], lipschitz_bound L
+        [N per unit of ||s||_2], alpha_lower/alpha_upper (4,) [-], and in ``extra`` the (12, 16)
+        sector bounds, channels and multipliers of the LMI solve.
+    n_samples : int
+        States sampled in the level set for (c); each is tried with random and vertex alpha.
+    n_bound_samples : int
+        (s, u_NN, alpha) points sampled in the box to re-test the stored sector bounds.
+    seed : int
+        Seed of every random draw, so a verdict is reproducible.
+    progress : callable(str), optional
+        Called with the name of each stage.
+
+    Returns
+    -------
+    CheckReport
+        ``passed`` and one item per test (``eq9_negative_definite``, ``sector_bounds_hold``,
+        ``no_linear_counterexample``, ``level_set_inside_box``, ``vdot_negative_in_level_set``,
+        ``motors_within_limits``, plus failures such as ``bounds_method_sound``), each with its
+        numbers; ``counterexample`` holds a refuting G (4, 12) if one was found.
+
+    Notes
+    -----
+    (a) eq. (9) re-assembled in the paper's own (uncentred) form from P, the stored multipliers
+    and sector bounds, max eigenvalue < -1e-12 ||H||; the stored bounds re-tested against
+    finite-difference Jacobians (secants) of the model f. (b) Projected gradient ascent over
+    linear maps u_NN = G s, ||G||_2 <= L, at alpha = 0 and the alpha vertices, of
+    max Re eig(A(alpha) + B(alpha) G): any value >= 0 refutes the certificate. (c) V_dot < 0 on
+    ``n_samples`` states of the level set (random and vertex alpha) with the nonlinear f, for
+    the worst u_NN with ||u_NN|| <= L ||s|| (closed form: f is affine in u) and for random
+    L-Lipschitz maps (linear and ReLU); the level set inside the box and every motor inside its
+    limits there.
+    """
     rep = CheckReport()
     model = _model(cert)
     K, P, c, L = cert.nominal_gain, cert.P, cert.level, cert.lipschitz_bound

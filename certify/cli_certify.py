@@ -11,15 +11,16 @@ from rossgc_mav.core.model import nominal_gain
 from rossgc_mav.core.paths import DEFAULT_VEHICLE
 from rossgc_mav.core.vehicle import VehicleError, load_vehicle
 
-from .lmi import NN_QCS, QC_VARIANTS
 from .pipeline import certify
 from .search import SearchConfig
+from .variants import NN_QCS, QC_VARIANTS, help_text
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicle", default=str(DEFAULT_VEHICLE), help="vehicle TOML (default: %(default)s)")
-    p.add_argument("--variant", choices=QC_VARIANTS, default="structured", help="sector QC of eq. (9)")
-    p.add_argument("--nn-qc", choices=NN_QCS, default="l2", help="QC of the NN term")
+    p.add_argument("--variant", choices=tuple(QC_VARIANTS), default="structured",
+                   help=f"sector QC of eq. (9): {help_text(QC_VARIANTS)}")
+    p.add_argument("--nn-qc", choices=tuple(NN_QCS), default="l2", help=f"QC of the NN term: {help_text(NN_QCS)}")
     p.add_argument("--bounds", choices=("sound", "sampled"), default="sound", help="sector-bound method")
     p.add_argument("--jacobian", action="store_true",
                    help="bound the Jacobian itself (the paper) instead of the tighter secant matrix")

@@ -15,17 +15,12 @@ and ReLU slope-restricted in [0, 1], L <= sqrt(rho) whenever
                      [              ...      ...        ...                  ]  >= 0  (PSD)
                      [                      -T_k W_{k-1}   2 T_k - W_k^T W_k ]
 
-(the negative of the paper's LMI). The matrix is block tridiagonal, but one PSD cone of its size
-(N = 332 for the 12-64x5-4 actor) makes a generic interior-point solver's KKT system dense in the
-N(N+1)/2 svec entries: Clarabel, given the svec data directly, took 11-23 s for a single 64-neuron
-layer (N = 76) and 17 s for 12-32-32-4 (``tools/bench_lipschitz.py --clarabel``); 5x64 is out of
-reach. Every variable of this SDP enters F as a rank-2 term e_p a_j^T + a_j e_p^T, so the Newton
-system of the log-det barrier is formed in O(N^2 n) block by block, and a plain path-following
-barrier method solves the 5x64 problem in 60-110 Newton steps, about 1 s on the 2-core box.
-The returned bound never rests on the solver having converged: the final (rho, lambda) is
-re-checked in numpy (smallest eigenvalue of the assembled F, rho inflated by 1e-6, must exceed
-a rounding margin) and only a verified point is returned; the ECLipsE-Fast start point is the
-last fallback, so a failed solve gives a looser but still sound bound.
+(the negative of the paper's LMI), solved by a path-following log-det barrier that forms its
+Newton system block by block, O(N^2 n) (about 1 s for 12-64x5-4; a generic interior-point solver's
+dense KKT system takes tens of seconds for one 64-neuron layer, ``tools/bench_lipschitz.py
+--clarabel``). The bound never rests on convergence: the final (rho, lambda) is re-checked in
+numpy (smallest eigenvalue of F with rho inflated by 1e-6 above a rounding margin), and a failed
+solve falls back to the ECLipsE-Fast point, a looser but still sound bound.
 """
 from __future__ import annotations
 

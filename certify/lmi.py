@@ -1,21 +1,13 @@
 """Theorem 1 (paper eq. 9) as an SDP in cvxpy, solved by Clarabel, and re-verified in numpy.
 
-The LMI is assembled in the centred, lifted form (equivalent to eq. 9 by the change of
-variables xi = delta v): with v = [s; u_NN] and J_zeta in [lo, hi] entrywise,
-
-    zeta = C v + sum_{(i,j) uncertain} e_i xi_ij,   xi_ij = (delta_ij - c_ij) v_j,
-    QC_ij:  lambda_ij (rho_ij^2 v_j^2 - xi_ij^2) >= 0,
-
-where c = (lo + hi)/2 and rho = max(|lo|, |hi|) ("paper", c-bar of eq. 9 as written) or
-rho = (hi - lo)/2 ("tight"). Only entries with rho > 0 are lifted; the rest are constants in C.
-``structured`` (tight + structure) adds one lifted scalar per channel (certify.bounds.Channel:
-alpha_k rows and thrust-tilt rows), omega_k = (sigma_k - centre_k) (c_k . v) with
-mu_k (r_k^2 (c_k . v)^2 - omega_k^2) >= 0, instead of per-entry widths.
-NN QCs: "per-entry" (paper Prop. 1: u_k = sum_j eta_kj, gamma_kj (L^2 s_j^2 - eta_kj^2) >= 0) or
-"l2" (gamma (L^2 |s|^2 - |u|^2) >= 0).
-
-S-procedure: 2 s^T P s_dot + sum(multiplier * QC) <= t I on z = [s; w; xi; omega], trace P = 1;
-feasible (a certificate) iff t < 0 and the numpy re-check of the assembled matrix agrees.
+Centred, lifted form (eq. 9 after xi = delta v), v = [s; u_NN], J_zeta in [lo, hi] entrywise:
+zeta = C v + sum_(i,j) e_i xi_ij with xi_ij = (delta_ij - c_ij) v_j and
+lambda_ij (rho_ij^2 v_j^2 - xi_ij^2) >= 0 per entry of width rho > 0 (the others are constants
+in C); structured channels add omega_k = (sigma_k - centre_k)(c_k . v) with multiplier mu_k.
+How rho and C follow from the bounds, and the NN QCs, are the entries of
+:mod:`certify.variants`. S-procedure on z = [s; w; xi; omega]:
+2 s^T P s_dot + sum(multiplier * QC) <= t I, trace P = 1; a certificate iff t < 0 and the numpy
+re-check of the assembled matrix agrees.
 """
 from __future__ import annotations
 
@@ -28,12 +20,10 @@ import numpy as np
 from rossgc_mav.core.model import QuadModel
 
 from .bounds import SectorBounds
+from .variants import NN_QCS, NnQc, get_nn_qc, get_sector_qc
 
-__all__ = ["LmiProblem", "LmiResult", "assemble", "assembled_matrix", "solve_lmi", "solve_lmi_shaped",
-           "QC_VARIANTS", "NN_QCS"]
+__all__ = ["LmiProblem", "LmiResult", "assemble", "assembled_matrix", "solve_lmi", "solve_lmi_shaped"]
 
-QC_VARIANTS = ("paper", "tight", "structured")
-NN_QCS = ("per-entry", "l2")
 N, NU = 12, 4
 WIDTH_TOL = 1e-12
 
@@ -50,12 +40,16 @@ class LmiProblem:
     alpha_c: np.ndarray  # (a, 16) c of each channel
     alpha_r: np.ndarray  # (a,) radius of the channel's sigma
     L: float
-    qc_variant: str
-    nn_qc: str
+    qc_variant: str  # a key of certify.variants.QC_VARIANTS
+    nn_qc: str  # a key of certify.variants.NN_QCS
+
+    @property
+    def nn(self) -> NnQc:
+        return NN_QCS[self.nn_qc]
 
     @property
     def n_w(self) -> int:
-        return NU * N if self.nn_qc == "per-entry" else NU
+        return NU * N if self.nn.per_entry else NU
 
     @property
     def dim(self) -> int:
@@ -65,7 +59,7 @@ class LmiProblem:
         """(16, dim): v = [s; u] as a linear map of z."""
         V = np.zeros((N + NU, self.dim))
         V[:N, :N] = np.eye(N)
-        if self.nn_qc == "per-entry":  # u_k = sum_j eta_kj, eta ordered (k, j)
+        if self.nn.per_entry:  # u_k = sum_j eta_kj, eta ordered (k, j)
             for k in range(NU):
                 V[N + k, N + k * N: N + (k + 1) * N] = 1.0
         else:
@@ -103,22 +97,48 @@ class LmiResult:
 
 def assemble(model: QuadModel, K: np.ndarray, bounds: SectorBounds, L: float, alpha_lo, alpha_hi,
              qc_variant: str = "tight", nn_qc: str = "l2") -> LmiProblem:
-    if qc_variant not in QC_VARIANTS:
-        raise ValueError(f"qc_variant must be one of {QC_VARIANTS}")
-    if nn_qc not in NN_QCS:
-        raise ValueError(f"nn_qc must be one of {NN_QCS}")
-    if (qc_variant == "structured") != bounds.structured:
-        raise ValueError("structured QC needs structured sector bounds (and only then)")
+    """Constant data of the eq. (9) LMI for one gain, box, L and set of sector bounds.
+
+    Parameters
+    ----------
+    model : QuadModel
+        Plant of eq. (10); gives A_K = A0 + B0 M^-1 K.
+    K : (4, 12) array
+        Nominal gain, wrench deviation [N, N m] per state deviation (state order of
+        ``rossgc_mav.core.model``).
+    bounds : SectorBounds
+        Bounds of J_zeta (or of the secant matrix) on the box and at this L, (12, 16) ``lo`` and
+        ``hi``; structured (with ``channels``) exactly when the variant needs them.
+    L : float
+        Lipschitz bound of u_NN [N of motor thrust per unit of ||s||_2].
+    alpha_lo, alpha_hi : (4,) array_like
+        Parameter box [-]; unused here, the bounds already cover it.
+    qc_variant : str
+        A key of :data:`certify.variants.QC_VARIANTS`.
+    nn_qc : str
+        A key of :data:`certify.variants.NN_QCS`.
+
+    Returns
+    -------
+    LmiProblem
+        A (12, 12), B (12, 4), the lifted entries (k, 2) with radii (k,), the channel rows (a,),
+        vectors (a, 16) and radii (a,).
+
+    Raises
+    ------
+    ValueError
+        An unknown variant, or bounds whose ``structured`` differs from what the variant needs.
+    """
+    qc = get_sector_qc(qc_variant)
+    get_nn_qc(nn_qc)  # validates the name; LmiProblem.nn reads the entry
+    if qc.structured != bounds.structured:
+        raise ValueError(f"the {qc.name!r} QC needs {'structured' if qc.structured else 'unstructured'} "
+                         "sector bounds")
     A_K, _ = model.closed_loop_linear(K)
     c = 0.5 * (bounds.lo + bounds.hi)
-    rho = np.maximum(np.abs(bounds.lo), np.abs(bounds.hi)) if qc_variant == "paper" else 0.5 * (bounds.hi - bounds.lo)
+    rho = qc.radius(bounds.lo, bounds.hi)
     lifted = np.argwhere(rho > WIDTH_TOL)
-    if qc_variant == "paper":
-        C = np.zeros_like(c)  # eq. 9 as written: every nonzero entry is an uncertain sector
-        C[rho > WIDTH_TOL] = c[rho > WIDTH_TOL]
-        C[rho <= WIDTH_TOL] = 0.0
-    else:
-        C = c
+    C = c if qc.exact_centres else np.where(rho > WIDTH_TOL, c, 0.0)
     A, B = A_K + C[:, :N], C[:, N:].copy()
     rows, cs, rs = [], [], []
     for ch in bounds.channels:  # structured: sigma in [lo, hi] times c . v in one row
@@ -158,7 +178,7 @@ def assembled_matrix(prob: LmiProblem, P, lam, mu, gamma) -> np.ndarray:
         cz = prob.alpha_c[k] @ V
         Mx += mu[k] * prob.alpha_r[k] ** 2 * np.outer(cz, cz)
         diag[off_om + k] -= mu[k]
-    if prob.nn_qc == "l2":
+    if not prob.nn.per_entry:
         diag[:N] += gamma[0] * prob.L ** 2
         diag[N:N + NU] -= gamma[0]
     else:
@@ -176,7 +196,7 @@ def _lmi_expression(prob: LmiProblem):
     P = cp.Variable((N, N), symmetric=True)
     lam = cp.Variable(nl, nonneg=True) if nl else None
     mu = cp.Variable(na, nonneg=True) if na else None
-    gamma = cp.Variable(1 if prob.nn_qc == "l2" else NU * N, nonneg=True)
+    gamma = cp.Variable(NU * N if prob.nn.per_entry else 1, nonneg=True)
     Ss = np.zeros((N, prob.dim))
     Ss[:, :N] = np.eye(N)
     PG = Ss.T @ P @ G
@@ -186,7 +206,7 @@ def _lmi_expression(prob: LmiProblem):
         Agg = np.zeros((N + NU, nl))  # d_v[j] = sum over lifted entries in column j of lam * rho^2
         Agg[prob.lifted[:, 1], np.arange(nl)] = prob.rho ** 2
         expr = expr + V.T @ cp.diag(Agg @ lam) @ V
-    if prob.nn_qc == "l2":
+    if not prob.nn.per_entry:
         parts.append(prob.L ** 2 * gamma[0] * np.ones(N))
         parts.append(-gamma[0] * np.ones(NU))
     else:
@@ -220,7 +240,7 @@ def _finish(prob, problem, P, lam, mu, gamma, t_value_fn, t0) -> LmiResult:
     p_ok = np.linalg.eigvalsh(Pv).min() > 0
     feasible = status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and t_val < 0 and margin > 1e-9 and p_ok
     return LmiResult(feasible, str(status), float(t_val), Pv, lv, mv,
-                     gv.reshape(NU, N) if prob.nn_qc == "per-entry" else gv, max_eig, margin, dt, prob)
+                     gv.reshape(NU, N) if prob.nn.per_entry else gv, max_eig, margin, dt, prob)
 
 
 def _solve(problem) -> None:

@@ -1,10 +1,5 @@
-"""The iterative (L, S) search (Algorithm 1 of the original ROSS-GC, as the paper §IV-B runs
-it per state group) and the invariant level set inside S.
-
-Growth/shrink is multiplicative: from (L0, S0) try L (1 + step), then each state group's
-half-width (1 + step), keeping whatever stays feasible; when a whole sweep gains nothing the
-step halves, until it is below ``min_step``. An infeasible start shrinks L by (1 - step) down to
-``min_L``, then S, until feasible (or the budget runs out).
+"""The iterative (L, S) search (Algorithm 1 of the original ROSS-GC, per state group as the paper
+§IV-B runs it) and the invariant level set inside S.
 """
 from __future__ import annotations
 
@@ -17,14 +12,15 @@ from rossgc_mav.core.model import QuadModel
 
 from .bounds import SectorBounds, sampled_bounds, sound_bounds
 from .lmi import LmiResult, assemble, solve_lmi
+from .variants import get_sector_qc
 
 __all__ = ["SearchConfig", "SearchResult", "feasibility", "level_set", "search"]
 
 
 @dataclass(frozen=True)
 class SearchConfig:
-    qc_variant: str = "structured"  # paper | tight | structured
-    nn_qc: str = "l2"  # per-entry | l2
+    qc_variant: str = "structured"  # a key of certify.variants.QC_VARIANTS
+    nn_qc: str = "l2"  # a key of certify.variants.NN_QCS
     bounds_method: str = "sound"  # sound | sampled
     secant: bool = True  # bound the secant matrix (False: the Jacobian, as the paper)
     splits: int = 4  # interval subdivisions per variable (sound bounds)
@@ -50,11 +46,12 @@ class SearchResult:
 
 
 def compute_bounds(model, K, box_lo, box_hi, L, alpha_lo, alpha_hi, cfg: SearchConfig) -> SectorBounds:
-    structured = cfg.qc_variant == "structured"
+    structured = get_sector_qc(cfg.qc_variant).structured
     if cfg.bounds_method == "sound":
-        return sound_bounds(model, K, box_lo, box_hi, L, alpha_lo, alpha_hi, structured, cfg.splits, cfg.secant)
+        return sound_bounds(model, K, box_lo, box_hi, L, alpha_lo, alpha_hi, structured=structured,
+                            splits=cfg.splits, secant=cfg.secant)
     if cfg.bounds_method == "sampled":
-        return sampled_bounds(model, K, box_lo, box_hi, L, alpha_lo, alpha_hi, structured, n=20_000,
+        return sampled_bounds(model, K, box_lo, box_hi, L, alpha_lo, alpha_hi, structured=structured, n=20_000,
                               refine_iters=10, secant=cfg.secant)
     raise ValueError(f"bounds_method must be 'sound' or 'sampled', found {cfg.bounds_method!r}")
 
@@ -68,6 +65,39 @@ def feasibility(model: QuadModel, K, L, half_widths, alpha_lo, alpha_hi, cfg: Se
 
 def search(model: QuadModel, K: np.ndarray, L0: float, S0_groups, alpha_lo, alpha_hi,
            cfg: SearchConfig = SearchConfig(), progress: Callable[[str], None] | None = None) -> SearchResult:
+    """Grow (L, S) from (L0, S0) while the LMI of eq. (9) stays feasible.
+
+    Parameters
+    ----------
+    model : QuadModel
+        Plant of eq. (10).
+    K : (4, 12) array
+        Nominal gain, wrench deviation [N, N m] per state deviation.
+    L0 : float
+        Starting Lipschitz bound of u_NN [N per unit of ||s||_2].
+    S0_groups : (4,) array_like
+        Starting box half-widths per state group: position [m], angle [rad], velocity [m/s],
+        rate [rad/s].
+    alpha_lo, alpha_hi : (4,) array_like
+        Parameter box [-].
+    cfg : SearchConfig
+        QC variant, bounds method, step sizes and the solve budget ``max_solves``.
+    progress : callable(str), optional
+        Called after each solve with ``"L=... S=... feasible|infeasible"``.
+
+    Returns
+    -------
+    SearchResult
+        The last feasible (L, half_widths (4,)) with its LMI result and bounds (``result`` None
+        when nothing was feasible), and the history of every solve.
+
+    Notes
+    -----
+    Multiplicative steps: try L (1 + step), then each group's half-width (1 + step), keeping
+    what stays feasible; a sweep that gains nothing halves the step, until it is below
+    ``cfg.min_step``. An infeasible start shrinks L by (1 - step) down to ``cfg.min_L`` (only
+    when ``cfg.grow_L``), then S down to ``cfg.min_scale`` S0, until feasible or out of budget.
+    """
     S0 = np.asarray(S0_groups, float)
     out = SearchResult(L=0.0, half_widths=np.zeros(4), result=None, bounds=None)
     n = 0

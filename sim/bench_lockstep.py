@@ -28,8 +28,8 @@ def main() -> None:
     p.add_argument("--physics-rate", type=float, default=1000.0)
     args = p.parse_args()
     v = load_vehicle(DEFAULT_VEHICLE)
-    sim = Px4Sim(v, ("127.0.0.1", 0), physics_rate_hz=args.physics_rate, alpha=AlphaSpec("random"), seed=0,
-                 initial_state=[0, 0, 10.0] + [0] * 9, initial_thrusts_N=[v.hover_thrust_N] * 4)
+    sim = Px4Sim.for_vehicle(v, ("127.0.0.1", 0), physics_rate_hz=args.physics_rate, alpha=AlphaSpec("random"), seed=0,
+                             initial_state=[0, 0, 10.0] + [0] * 9, initial_thrusts_N=[v.hover_thrust_N] * 4)
     sim.start_thread()
     ap = mavutil.mavlink_connection(f"udpout:{sim.address[0]}:{sim.address[1]}", source_system=1)
     controls = [float(command_from_thrust(v, v.hover_thrust_N))] * 4 + [0.0] * 12

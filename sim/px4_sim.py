@@ -43,7 +43,7 @@ from .plant import AlphaSpec, Plant, TruthLog, TruthState
 from .sensors import SensorModel, SensorNoise
 from .threaded import ThreadedSim
 
-__all__ = ["Px4Sim", "SimStats", "TruthLog", "SIM_COMPONENT_ID"]
+__all__ = ["Px4Sim", "SimStats", "Transport", "TruthLog", "SIM_COMPONENT_ID"]
 
 log = logging.getLogger(__name__)
 
@@ -73,6 +73,27 @@ class SimStats:
     peer_sysid: int | None
     armed: bool
     peer_lockstep: bool  # bit 0 of the last HIL_ACTUATOR_CONTROLS.flags
+
+
+@dataclass(frozen=True)
+class Transport:
+    """Where the autopilot reaches the simulator, and how (module docstring).
+
+    ``kind`` "udp": bind ``addr`` and stream to the first heartbeat's sender (jMAVSim ``-udp``);
+    "tcp": listen on ``addr`` and serve the client that connects (PX4's 4560 layout). Port 0
+    binds a free port (read it back from ``Px4Sim.address``).
+    """
+
+    addr: tuple[str, int] = ("127.0.0.1", 14560)
+    kind: str = "udp"
+
+    def __post_init__(self):
+        if self.kind not in ("udp", "tcp"):
+            raise ValueError(f"transport must be udp or tcp, found {self.kind!r}")
+
+    def open(self) -> "_UdpLink | _TcpLink":
+        """Bind the socket (and listen, for TCP)."""
+        return _UdpLink(self.addr) if self.kind == "udp" else _TcpLink(self.addr)
 
 
 def _parser() -> mavlink2.MAVLink:
@@ -197,33 +218,44 @@ class _TcpLink:
 
 
 class Px4Sim(ThreadedSim):
-    """The built-in SITL: plant + sensors + PX4 simulator protocol on one UDP socket.
+    """The built-in SITL: plant + sensors + PX4 simulator protocol on one socket.
 
-    Use ``run(duration_s)`` (blocking), ``step_once()`` (one sensor period), or
-    ``start_thread()`` / ``stop()``; read ``truth`` (latest TruthState), ``truth_log()``,
-    ``truth_at(t)`` and ``stats()`` from any thread; ``error`` holds what ended a crashed thread.
-    Drive it from one thread at a time (either the started thread or your own calls).
-    ``spin_s`` > 0 busy-polls (rossgc_mav/polling.py): only when the autopilot is another process.
-    ``earth_field_ned_gauss`` None: the World Magnetic Model at ``home`` (rossgc_mav/geomag.py).
+    Build it from its parts, ``Px4Sim(plant, sensors, Transport(addr, "udp"), lockstep=...)``,
+    or from a vehicle with :meth:`for_vehicle`. Use ``run(duration_s)`` (blocking),
+    ``step_once()`` (one sensor period), or ``start_thread()`` / ``stop()``; read ``truth``
+    (latest TruthState), ``truth_log()``, ``truth_at(t)`` and ``stats()`` from any thread;
+    ``error`` holds what ended a crashed thread. Drive it from one thread at a time (either the
+    started thread or your own calls).
+
+    Parameters
+    ----------
+    plant : Plant
+        The physics; advanced ``round(physics rate / sensor_rate_hz)`` steps per sensor period.
+    sensors : SensorModel
+        Turns the plant's truth into HIL_SENSOR, HIL_GPS and HIL_STATE_QUATERNION contents.
+    transport : Transport
+        Socket kind and address.
+    lockstep : bool
+        True: wait for the autopilot's actuator reply each sensor period; False: real time.
+    sensor_rate_hz, gps_rate_hz : float
+        HIL_SENSOR and default HIL_GPS rates [Hz].
+    heartbeat_timeout_s : float
+        Wall time without a peer heartbeat that ends a session [s].
+    history_s : float
+        Simulated time of truth kept for ``truth_log`` / ``truth_at`` [s].
+    spin_s : float
+        > 0 busy-polls this long [s] (rossgc_mav/links/polling.py): only when the autopilot is
+        another process.
     """
 
     THREAD_NAME = "px4-sim"
 
-    def __init__(self, vehicle: Vehicle, addr: tuple[str, int] = ("127.0.0.1", 14560), *, transport: str = "udp",
-                 lockstep: bool = True,
-                 seed: int | None = None, alpha: AlphaSpec = AlphaSpec(), alpha_model: str | None = None,
-                 physics_rate_hz: float = 1000.0, sensor_rate_hz: float = 250.0, gps_rate_hz: float = 10.0,
-                 motor_lag: bool = True, ground_z_m: float | None = 0.0, initial_state=None,
-                 initial_thrusts_N=None, noise: SensorNoise = SensorNoise(), home: GeoOrigin = PX4_SITL_ORIGIN,
-                 heartbeat_timeout_s: float = 3.0, history_s: float = 600.0, spin_s: float = 0.0,
-                 earth_field_ned_gauss=None):
-        plant_rng, sensor_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
-        self.plant = Plant(vehicle, rate_hz=physics_rate_hz, alpha=alpha, alpha_model=alpha_model,
-                           motor_lag=motor_lag, ground_z_m=ground_z_m, initial_state=initial_state,
-                           initial_thrusts_N=initial_thrusts_N, rng=plant_rng)
-        self.sensors = SensorModel(vehicle.gravity_m_s2, noise=noise, home=home, rng=sensor_rng,
-                                   earth_field_ned_gauss=earth_field_ned_gauss)  # None: WMM at home
-        self.steps_per_sensor = max(1, round(physics_rate_hz / sensor_rate_hz))
+    def __init__(self, plant: Plant, sensors: SensorModel, transport: Transport = Transport(), *,
+                 lockstep: bool = True, sensor_rate_hz: float = 250.0, gps_rate_hz: float = 10.0,
+                 heartbeat_timeout_s: float = 3.0, history_s: float = 600.0, spin_s: float = 0.0):
+        self.plant = plant
+        self.sensors = sensors
+        self.steps_per_sensor = max(1, round(1.0 / plant.dt_s / sensor_rate_hz))
         self.sensor_period_s = self.steps_per_sensor * self.plant.dt_s
         self.lockstep = lockstep
         # lockstep: busy-poll this long for the reply (rossgc_mav/polling.py); real time: poll
@@ -235,9 +267,7 @@ class Px4Sim(ThreadedSim):
         self._intervals_s = {"gps": self._default_interval_s["gps"], "state": None}
         self._next_send_s = {"gps": 0.0, "state": 0.0}
 
-        if transport not in ("udp", "tcp"):
-            raise ValueError(f"transport must be udp or tcp, found {transport!r}")
-        self._link = _UdpLink(addr) if transport == "udp" else _TcpLink(addr)
+        self._link = transport.open()
         self._mav = mavlink2.MAVLink(self._link, srcSystem=1, srcComponent=SIM_COMPONENT_ID)
 
         self._lock = threading.Lock()
@@ -258,10 +288,50 @@ class Px4Sim(ThreadedSim):
         self._log: collections.deque[TruthState] = collections.deque(
             [self._truth], maxlen=max(1, round(history_s / self.sensor_period_s)) + 1)
 
+    @classmethod
+    def for_vehicle(cls, vehicle: Vehicle, addr: tuple[str, int] = ("127.0.0.1", 14560), *, transport: str = "udp",
+                    seed: int | None = None, physics_rate_hz: float = 1000.0, alpha: AlphaSpec = AlphaSpec(),
+                    alpha_model: str | None = None, motor_lag: bool = True, ground_z_m: float | None = 0.0,
+                    initial_state=None, initial_thrusts_N=None, noise: SensorNoise = SensorNoise(),
+                    home: GeoOrigin = PX4_SITL_ORIGIN, earth_field_ned_gauss=None, **options) -> "Px4Sim":
+        """Build the plant, the sensors and the transport of one vehicle.
+
+        Parameters
+        ----------
+        vehicle : Vehicle
+            The airframe simulated.
+        addr : (str, int)
+            Address to bind (UDP) or listen on (TCP); port 0: a free one.
+        transport : {"udp", "tcp"}
+            See :class:`Transport`.
+        seed : int, optional
+            Seeds the plant's alpha draws and the sensor noise (two independent streams).
+        physics_rate_hz, alpha, alpha_model, motor_lag, ground_z_m, initial_state, initial_thrusts_N
+            :class:`~sim.plant.Plant` options (rate [Hz], ground height [m] or None for no
+            ground, state (12,) in paper frame, motor thrusts (4,) [N]).
+        noise, home, earth_field_ned_gauss
+            :class:`~sim.sensors.SensorModel` options; field (3,) NED [gauss], None: the World
+            Magnetic Model at ``home`` (rossgc_mav/core/geomag.py).
+        **options
+            The simulator's own keyword options (``lockstep``, ``sensor_rate_hz``, ...).
+
+        Returns
+        -------
+        Px4Sim
+            Bound and ready to ``run`` or ``start_thread``.
+        """
+        plant_rng, sensor_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+        plant = Plant(vehicle, rate_hz=physics_rate_hz, alpha=alpha, alpha_model=alpha_model, motor_lag=motor_lag,
+                      ground_z_m=ground_z_m, initial_state=initial_state, initial_thrusts_N=initial_thrusts_N,
+                      rng=plant_rng)
+        sensors = SensorModel(vehicle.gravity_m_s2, noise=noise, home=home, rng=sensor_rng,
+                              earth_field_ned_gauss=earth_field_ned_gauss)
+        return cls(plant, sensors, Transport(addr, transport), **options)
+
     # --- public API ---------------------------------------------------------------------------
     @property
     def address(self) -> tuple[str, int]:
-        """The bound (host, port); pass port 0 to the constructor for a free one."""
+        """The bound (host, port); port 0 in the transport binds a free one."""
         return self._link.sock.getsockname()
 
     def truth_at(self, time_s: float) -> TruthState:

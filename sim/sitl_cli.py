@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     if args.ardupilot_json is not None:
         return _run_ardupilot_json(args)
     transport, addr = ("tcp", args.tcp) if args.tcp else ("udp", args.udp)
-    vehicle, sim = _open(args.vehicle, f"{transport.upper()} {addr[0]}:{addr[1]}", lambda v: Px4Sim(
+    vehicle, sim = _open(args.vehicle, f"{transport.upper()} {addr[0]}:{addr[1]}", lambda v: Px4Sim.for_vehicle(
         v, addr, transport=transport, lockstep=not args.realtime, seed=args.seed, alpha=args.alpha,
         alpha_model=args.alpha_model, physics_rate_hz=args.physics_rate,
         spin_s=default_spin_s(not args.realtime, args.spin_us)))

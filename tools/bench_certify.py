@@ -12,6 +12,7 @@ import numpy as np
 from certify.bounds import box_from_groups, sound_bounds
 from certify.lmi import assemble, solve_lmi
 from certify.search import SearchConfig, search
+from certify.variants import QC_VARIANTS
 from rossgc_mav.core.model import QuadModel, nominal_gain
 from rossgc_mav.core.paths import VEHICLES
 from rossgc_mav.core.vehicle import load_vehicle
@@ -41,11 +42,12 @@ def main() -> None:
     print("|---|---|---|---|")
     for structured, secant, splits in ((False, False, 4), (True, True, 4), (True, True, 6)):
         b_min, b_med, b = _best(lambda: sound_bounds(m, K, lo, hi, args.L, v.alpha_lower, v.alpha_upper,
-                                                     structured, splits, secant), args.repeat)
+                                                     structured=structured, splits=splits, secant=secant), args.repeat)
         print(f"| sound bounds (structured={structured}, secant={secant}, {splits}^6 sub-boxes) | "
               f"{b_min:.3f} s | {b_med:.3f} s | {int(np.sum(b.hi > b.lo))} uncertain entries |")
     for variant, nn_qc in (("structured", "l2"), ("tight", "l2"), ("structured", "per-entry")):
-        b = sound_bounds(m, K, lo, hi, args.L, v.alpha_lower, v.alpha_upper, variant == "structured", 4, True)
+        b = sound_bounds(m, K, lo, hi, args.L, v.alpha_lower, v.alpha_upper,
+                         structured=QC_VARIANTS[variant].structured, splits=4, secant=True)
         prob = assemble(m, K, b, args.L, v.alpha_lower, v.alpha_upper, variant, nn_qc)
         s_min, s_med, r = _best(lambda: solve_lmi(prob), args.repeat)
         print(f"| one LMI solve ({variant}/{nn_qc}, dim {prob.dim}) | {s_min:.2f} s | {s_med:.2f} s | "

@@ -1,7 +1,7 @@
 """Environment throughput: steps/s of the single Gymnasium env and of the batched VecEnv
 (random actions, auto-reset included). Benchmark script, not a test.
 
-    python -m tools.bench_env [--seconds 3] [--num-envs 256]
+    python tools/bench_env.py [--seconds 3] [--num-envs 256]
 """
 from __future__ import annotations
 

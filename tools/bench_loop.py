@@ -54,28 +54,23 @@ import numpy as np
 from rossgc_mav.core import paths
 from rossgc_mav.flight import reference as refmod
 from rossgc_mav.artifacts.certificate import load_certificate
+from rossgc_mav.artifacts.flight_setup import FlightSetup, StartupError, default_vehicle, load_setup
 from rossgc_mav.artifacts.standins import standin_certificate, standin_policy
-from rossgc_mav.flight.controller import Controller
-from rossgc_mav.flight.estimation.estimators import make_estimator
 from rossgc_mav.core.model import QuadModel, nominal_gain
 from rossgc_mav.artifacts.policy import load_policy
+from rossgc_mav.flight.stack import build_stack
 from rossgc_mav.links.polling import default_spin_s, wait_readable
 from rossgc_mav.core.vehicle import load_vehicle
 
-def _estimator(vehicle):
-    """The INS EKF told the built-in SITL's magnetic declination (its default earth field)."""
+
+def _hover_stack(vehicle, cert, policy, link=None):
+    """The benchmarked stack: INS EKF told the built-in SITL's magnetic declination (its default
+    earth field), hover setpoint at the origin, the NN under the monitor; without a link, the loop alone."""
     from sim.sensors import SensorModel
 
     n, e, _ = SensorModel(vehicle.gravity_m_s2).earth_field_ned
-    return make_estimator("sensors", gravity_m_s2=vehicle.gravity_m_s2, mag_declination_rad=math.atan2(e, n))
-
-
-def _hover_loop(vehicle, cert, policy):
-    """The benchmarked ControlLoop: INS EKF, hover setpoint at the origin, the NN under the monitor."""
-    from rossgc_mav.flight.service import ControlLoop
-
-    return ControlLoop(Controller(QuadModel.from_vehicle(vehicle), nominal_gain(vehicle), policy),
-                       _estimator(vehicle), refmod.setpoint([0, 0, 0]), certificate=cert)
+    setup = FlightSetup(vehicle, QuadModel.from_vehicle(vehicle), nominal_gain(vehicle), cert, policy)
+    return build_stack(setup, link, refmod.setpoint([0, 0, 0]), mag_declination_rad=math.atan2(e, n))
 
 
 # --- 1. compute ----------------------------------------------------------------------------------
@@ -114,7 +109,7 @@ def _recorded_stream(vehicle, seconds: float):
 def _compute_pass(vehicle, cert, policy, stream) -> tuple[np.ndarray, np.ndarray, str]:
     """(wall [us], thread CPU [us] per control step after the first second, final mode) of one
     fresh ControlLoop over the recorded stream."""
-    loop = _hover_loop(vehicle, cert, policy)
+    loop = _hover_stack(vehicle, cert, policy).loop
     wall, cpu = _StepTimer(time.perf_counter_ns), _StepTimer(time.thread_time_ns)
     gc.freeze()  # as FlightService.run does
     for r in stream:
@@ -153,7 +148,7 @@ def bench_compute_repeat(vehicle, cert, policy, n: int = 2750) -> dict:
     """The machine's noise floor for bench_compute: one and the same control step (no measurement
     update) n times; its p99 / p50 spread is the machine's, not the code's."""
     stream = _recorded_stream(vehicle, 2.0)
-    loop = _hover_loop(vehicle, cert, policy)
+    loop = _hover_stack(vehicle, cert, policy).loop
     for r in stream:
         loop.measure(r)
     t = stream[-1].data.t_s
@@ -226,7 +221,6 @@ def _latency_peer(port_q, n: int, result_q) -> None:
 
 def bench_latency(vehicle, cert, policy, n: int) -> dict:
     from rossgc_mav.links.px4 import Px4Link
-    from rossgc_mav.flight.service import FlightService
 
     ctx = mp.get_context("fork")
     port_q, result_q = ctx.Queue(), ctx.Queue()
@@ -234,9 +228,7 @@ def bench_latency(vehicle, cert, policy, n: int) -> dict:
     peer.start()
     port = port_q.get(timeout=30)
     link = Px4Link(f"udpout:127.0.0.1:{port}", spin_s=default_spin_s(True))
-    loop = _hover_loop(vehicle, cert, policy)
-    svc = FlightService(link, loop)
-    svc.run(n * 0.004 - 1e-6, wall_timeout_s=120)
+    _hover_stack(vehicle, cert, policy, link).service.run(n * 0.004 - 1e-6, wall_timeout_s=120)
     lat = np.array(result_q.get(timeout=30)[50:]) / 1e3
     peer.join(5)
     link.close()
@@ -252,9 +244,10 @@ def _sim_process(vehicle_path: str, port_q, lockstep: bool, sensor_rate_hz: floa
     clock = _StageClock()
     if breakdown:
         _time_sitl_stages(clock, px4_sim)
-    sim = px4_sim.Px4Sim(v, ("127.0.0.1", 0), lockstep=lockstep, seed=0, ground_z_m=None,
-                         initial_thrusts_N=QuadModel.from_vehicle(v).hover_thrust, sensor_rate_hz=sensor_rate_hz,
-                         physics_rate_hz=max(1000.0, 2 * sensor_rate_hz), spin_s=spin_s)
+    sim = px4_sim.Px4Sim.for_vehicle(v, ("127.0.0.1", 0), lockstep=lockstep, seed=0, ground_z_m=None,
+                                     initial_thrusts_N=QuadModel.from_vehicle(v).hover_thrust,
+                                     sensor_rate_hz=sensor_rate_hz, physics_rate_hz=max(1000.0, 2 * sensor_rate_hz),
+                                     spin_s=spin_s)
     port_q.put(sim.address[1])
     # lockstep: one period past the service's last answer; real time: a little longer than the service
     stats = sim.run(seconds + (1.5 / sensor_rate_hz if lockstep else 0.5), wall_timeout_s=seconds * 3 + 60)
@@ -318,15 +311,15 @@ def _time_sitl_stages(clock: _StageClock, px4_sim) -> None:
 
 def _time_service_stages(clock: _StageClock) -> None:
     from rossgc_mav.links import px4 as px4_link
-    from rossgc_mav.flight import service
+    from rossgc_mav.flight.loop import ControlLoop
 
     clock.wrap(px4_link, "wait_readable", "wait")  # for the SITL's next sample
     clock.wrap(px4_link.Px4Link, "poll", "poll")
     clock.wrap(px4_link.Decoder, "decode", "decode to paper frame")
-    clock.wrap(service.ControlLoop, "measure", "estimator (IMU sample)")
-    clock.wrap(service.ControlLoop, "decide", "control step")
+    clock.wrap(ControlLoop, "measure", "estimator (IMU sample)")
+    clock.wrap(ControlLoop, "decide", "control step")
     clock.wrap(px4_link.Px4Link, "send_actuators", "encode+send")
-    clock.reset_on_first(service.ControlLoop, "decide")  # the first sample has come
+    clock.reset_on_first(ControlLoop, "decide")  # the first sample has come
 
 
 def bench_lockstep_breakdown(vehicle_path: str, cert, policy, seconds: float, spin_s: float) -> dict:
@@ -364,7 +357,6 @@ def bench_sitl(vehicle_path: str, cert, policy, *, lockstep: bool, sensor_rate_h
     """The service (this process) against the built-in SITL (a forked process). With ``clock`` (the
     service's stages being timed) the SITL times its own stages too (returned as sitl_stages_ns)."""
     from rossgc_mav.links.px4 import Px4Link
-    from rossgc_mav.flight.service import FlightService
 
     vehicle = load_vehicle(vehicle_path)
     ctx = mp.get_context("fork")
@@ -375,9 +367,9 @@ def bench_sitl(vehicle_path: str, cert, policy, *, lockstep: bool, sensor_rate_h
     proc.start()
     port = port_q.get(timeout=30)
     link = Px4Link(f"udpout:127.0.0.1:{port}", lockstep=lockstep, spin_s=service_spin_s)
-    loop = _hover_loop(vehicle, cert, policy)
+    service = _hover_stack(vehicle, cert, policy, link).service
     t0 = time.monotonic()
-    summary = FlightService(link, loop).run(seconds, wall_timeout_s=seconds * 3 + 60)
+    summary = service.run(seconds, wall_timeout_s=seconds * 3 + 60)
     wall = time.monotonic() - t0
     link.close()
     _, sim_late, sitl_ns = stats_q.get(timeout=seconds + 60)
@@ -494,8 +486,6 @@ def main(argv=None) -> int:
     if args.quick:
         args.realtime_s = min(args.realtime_s, 5.0)
         args.lockstep_s = min(args.lockstep_s, 5.0)
-    from rossgc_mav.apps.serve import StartupError, default_vehicle, load_setup
-
     args.vehicle = args.vehicle or default_vehicle(args.certificate)
     vehicle = load_vehicle(args.vehicle)
     tmp = Path(tempfile.mkdtemp(prefix="bench_loop_"))

@@ -7,108 +7,47 @@ comparing policies on one evaluation set). Same explicit-Euler integration as th
 (sim.env.HoverTask.euler_step), alpha drawn uniformly in the vehicle's box at every step; every
 controller sees the same alpha sequence.
 
-    python -m tools.evaluate_policy --vehicle vehicles/iris-codesign.toml --policy raw=policies/iris_raw.npz \\
+    python tools/evaluate_policy.py --vehicle vehicles/iris-codesign.toml --policy raw=policies/iris_raw.npz \\
         --policy scaled=policies/iris.npz --certificate certificates/iris.json --out runs/eval
 
 Writes table.md, metrics.json and PNG plots (paper Fig. 5-7 style) into --out.
-Metrics per run: settling time (last entry into the 2 % band of the step size, kept to the end;
-step scenarios only), RMS and max position error ||p_ref(t) - p|| [m], control effort
-RMS ||u - u_hover|| [N], fraction of steps with V(s) = s^T P s <= level of the certificate
-(s = state - target), and the return of the §IV-C reward.
+Metrics per run (rossgc_mav.apps.experiments, shared with ``rossgc fly``): settling time (last
+entry into the 2 % band of the step size, kept to the end; step scenarios only), RMS and max
+position error ||p_ref(t) - p|| [m], control effort RMS ||u - u_hover|| [N], fraction of steps
+with V(s) = s^T P s <= level of the certificate (s = state - target), and the return of the
+§IV-C reward.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
+from rossgc_mav.apps.experiments import (SETTLING_BAND, STEP_SIZE_M, STEP_TARGET_M, model_metrics, s_trajectory,
+                                         simulate_model)
 from rossgc_mav.artifacts.certificate import Certificate, load_certificate
 from rossgc_mav.core.paths import DEFAULT_VEHICLE
 from rossgc_mav.artifacts.policy import load_policy
-from rossgc_mav.core.trajectory import TABLE6_TIMES_S, TABLE6_WAYPOINTS_M, min_snap
-from rossgc_mav.core.vehicle import N_STATE, load_vehicle
-from sim.env import DT_S, HoverTask, reward
+from rossgc_mav.core.trajectory import TABLE6_WAYPOINTS_M
+from rossgc_mav.core.vehicle import load_vehicle
+from sim.env import DT_S, HoverTask
 
-__all__ = ["Run", "Metrics", "simulate", "metrics", "evaluate", "main"]
-
-STEP_TARGET_M = (1.4, 0.0, 0.0)
-SETTLING_BAND = 0.02  # fraction of the step size
+__all__ = ["evaluate", "main"]
 
 Controller = Callable[[np.ndarray], np.ndarray]  # s (12,) -> u_NN (4,) [N]
-
-
-@dataclass(frozen=True)
-class Run:
-    t_s: np.ndarray  # (n,)
-    state: np.ndarray  # (n, 12) after each step
-    ref_pos_m: np.ndarray  # (n, 3) reference position at t (error metrics)
-    target: np.ndarray  # (n, 12) target the controller tracked at that step
-    u_nominal_N: np.ndarray  # (n, 4) hover + M^-1 K s
-    u_nn_N: np.ndarray  # (n, 4)
-
-
-@dataclass(frozen=True)
-class Metrics:
-    settling_s: float  # nan: not a step scenario or never settled
-    rms_error_m: float
-    max_error_m: float
-    effort_N: float
-    inside_level_set: float  # nan without certificate
-    reward_return: float
-
-
-def simulate(task: HoverTask, controller: Controller | None, target_fn: Callable[[float], np.ndarray],
-             ref_fn: Callable[[float], np.ndarray], duration_s: float, seed: int) -> Run:
-    """Fly u = hover + M^-1 K s + controller(s), s = state - target_fn(t), from rest at the origin."""
-    rng = np.random.default_rng(seed)
-    n = int(round(duration_s / task.dt_s))
-    state = np.zeros(N_STATE)
-    out = {k: np.empty((n, d)) for k, d in (("state", 12), ("ref", 3), ("target", 12), ("u0", 4), ("unn", 4))}
-    t = np.arange(1, n + 1) * task.dt_s
-    for k in range(n):
-        tk = k * task.dt_s
-        target = np.zeros(N_STATE)
-        target[0:3] = target_fn(tk)
-        s = state - target
-        u_nn = np.zeros(4) if controller is None else np.asarray(controller(s), dtype=float)
-        alpha = task.sample_alpha(rng, 1)[0]
-        out["u0"][k] = task.model.nominal_thrusts(s, task.K)
-        out["unn"][k] = u_nn
-        out["target"][k] = target
-        state = task.euler_step(state, target, u_nn, alpha)
-        out["state"][k] = state
-        out["ref"][k] = ref_fn(t[k])
-    return Run(t, out["state"], out["ref"], out["target"], out["u0"], out["unn"])
-
-
-def metrics(task: HoverTask, run: Run, certificate: Certificate | None, step_size_m: float | None) -> Metrics:
-    err = np.linalg.norm(run.ref_pos_m - run.state[:, 0:3], axis=1)
-    settling = math.nan
-    if step_size_m:
-        outside = np.flatnonzero(err > SETTLING_BAND * step_size_m)
-        if outside.size == 0:
-            settling = 0.0
-        elif outside[-1] < len(err) - 1:
-            settling = float(run.t_s[outside[-1] + 1])
-    u = run.u_nominal_N + run.u_nn_N
-    effort = float(np.sqrt(np.mean(np.sum((u - task.model.hover_thrust) ** 2, axis=1))))
-    s = run.state - run.target
-    inside = math.nan if certificate is None else float(np.mean(certificate.lyapunov(s) <= certificate.level))
-    return Metrics(settling, float(np.sqrt(np.mean(err ** 2))), float(err.max()), effort, inside,
-                   float(np.sum(reward(s))))
 
 
 def scenarios(step_duration_s: float, traj_tail_s: float, traj_time_scale: float, hover_set: int,
               hover_duration_s: float, task: HoverTask, seed: int):
     """(name, target_fn, ref_fn, duration, step_size or None) for the evaluation set."""
     step = np.array(STEP_TARGET_M)
-    out = [("step", lambda t: step, lambda t: step, step_duration_s, float(np.linalg.norm(step)))]
-    traj = min_snap(TABLE6_WAYPOINTS_M, TABLE6_TIMES_S * traj_time_scale)
+    out = [("step", lambda t: step, lambda t: step, step_duration_s, STEP_SIZE_M)]
+    traj = s_trajectory(traj_time_scale)
     dt = task.dt_s
     out.append(("s-trajectory", lambda t: traj.sample(t + dt)[0], lambda t: traj.sample(t)[0],
                 traj.duration_s + traj_tail_s, None))
@@ -122,14 +61,14 @@ def scenarios(step_duration_s: float, traj_tail_s: float, traj_time_scale: float
 def evaluate(task: HoverTask, controllers: dict[str, Controller | None], certificate: Certificate | None, *,
              step_duration_s: float = 20.0, traj_tail_s: float = 4.0, traj_time_scale: float = 1.0,
              hover_set: int = 20, hover_duration_s: float = 10.0, seed: int = 0):
-    """{scenario: {controller: (Run, Metrics)}} for every scenario and controller."""
+    """{scenario: {controller: (ModelRun, ModelMetrics)}} for every scenario and controller."""
     res: dict[str, dict] = {}
     for name, target_fn, ref_fn, dur, size in scenarios(step_duration_s, traj_tail_s, traj_time_scale, hover_set,
                                                         hover_duration_s, task, seed):
         res[name] = {}
         for cname, ctrl in controllers.items():
-            run = simulate(task, ctrl, target_fn, ref_fn, dur, seed)
-            res[name][cname] = (run, metrics(task, run, certificate, size))
+            run = simulate_model(task, ctrl, target_fn, ref_fn, dur, seed)
+            res[name][cname] = (run, model_metrics(task, run, certificate, size))
     return res
 
 
@@ -154,7 +93,7 @@ def markdown_table(rows: list[dict]) -> str:
     def f(x, nd=3):
         return "—" if isinstance(x, float) and math.isnan(x) else f"{x:.{nd}f}"
 
-    lines = ["| scenario | controller | settling 2% [s] | RMS err [m] | max err [m] | effort RMS [N] | "
+    lines = [f"| scenario | controller | settling {SETTLING_BAND:.0%} [s] | RMS err [m] | max err [m] | effort RMS [N] | "
              "inside V<=c | return |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         settle = f(r["settling_s"], 2) + (f" ({r['settled']} settled)" if "settled" in r else "")

@@ -16,9 +16,9 @@ import numpy as np
 
 from certify.check import linear_counterexample
 from certify.design import max_L_on_box
-from certify.lmi import NN_QCS, QC_VARIANTS
 from certify.pipeline import certify
 from certify.search import SearchConfig, feasibility
+from certify.variants import NN_QCS, QC_VARIANTS
 from rossgc_mav.core.model import QuadModel, pd_gain_matrix
 from rossgc_mav.core.paths import DEFAULT_VEHICLE
 from rossgc_mav.core.vehicle import load_vehicle

@@ -1,7 +1,7 @@
 """Soak: a long lockstep flight of the service through waypoints against the built-in SITL, with
-the fault proxy (tools/fault_proxy.py) between them cycling faults, then a summary.
+the fault proxy (sim/fault_proxy.py) between them cycling faults, then a summary.
 
-    python -m tools.soak --minutes 10 [--seed 0] [--no-policy] [--alpha random]
+    python tools/soak.py --minutes 10 [--seed 0] [--no-policy] [--alpha random]
 
     service (Px4Link) <-> FaultProxy <-> Px4Sim (lockstep, alpha drawn per physics step)
 
@@ -137,7 +137,7 @@ class _Watch:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m tools.soak", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python tools/soak.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--minutes", type=float, default=10.0, help="simulated minutes to fly (default 10)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--alpha", default="random", help="plant variation: random | off | fixed:a,b,c,d")
@@ -146,14 +146,12 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
 
     from rossgc_mav.flight import reference as refmod
-    from rossgc_mav.flight.controller import Controller
-    from rossgc_mav.flight.estimation.estimators import make_estimator
-    from rossgc_mav.flight.failsafe.supervisor import FailsafeSupervisor
+    from rossgc_mav.flight.failsafe.policy import FailsafeConfig
+    from rossgc_mav.flight.stack import build_stack
     from rossgc_mav.apps.fly import PHYSICS_RATE_HZ
     from rossgc_mav.links.px4 import Px4Link
-    from rossgc_mav.apps.serve import (DEFAULT_CERTIFICATE, DEFAULT_POLICY, SENSOR_PERIOD_S, StartupError, default_vehicle,
-                                  load_setup)
-    from rossgc_mav.flight.service import ControlLoop, FlightService
+    from rossgc_mav.apps.serve import DEFAULT_CERTIFICATE, DEFAULT_POLICY, SENSOR_PERIOD_S
+    from rossgc_mav.artifacts.flight_setup import StartupError, default_vehicle, load_setup
     from sim.plant import AlphaSpec
     from sim.px4_sim import Px4Sim
     from sim.fault_proxy import FaultProxy
@@ -168,15 +166,15 @@ def main(argv=None) -> int:
     cert = setup.certificate
     gov = refmod.Governor(cert.P, cert.level, 0.5) if setup.policy is not None else None
     ref = waypoint_reference(duration_s, SENSOR_PERIOD_S, gov)
-    sim = Px4Sim(setup.vehicle, ("127.0.0.1", 0), lockstep=True, seed=args.seed, alpha=AlphaSpec.parse(args.alpha),
-                 ground_z_m=None, initial_thrusts_N=setup.model.hover_thrust, physics_rate_hz=PHYSICS_RATE_HZ,
-                 history_s=1.0)
+    sim = Px4Sim.for_vehicle(setup.vehicle, ("127.0.0.1", 0), lockstep=True, seed=args.seed,
+                             alpha=AlphaSpec.parse(args.alpha), ground_z_m=None,
+                             initial_thrusts_N=setup.model.hover_thrust, physics_rate_hz=PHYSICS_RATE_HZ, history_s=1.0)
     proxy = FaultProxy(sim.address, seed=args.seed, max_duration_s=duration_s * 20 + 600)
     link = Px4Link(f"udpout:127.0.0.1:{proxy.address[1]}", home=sim.sensors.home)
     n, e, _ = sim.sensors.earth_field_ned
-    est = make_estimator("sensors", gravity_m_s2=setup.vehicle.gravity_m_s2, mag_declination_rad=math.atan2(e, n))
-    loop = ControlLoop(Controller(setup.model, setup.K, setup.policy), est, ref, certificate=cert,
-                       truth=lambda: sim.truth.state, failsafe=FailsafeSupervisor(link))
+    stack = build_stack(setup, link, ref, mag_declination_rad=math.atan2(e, n), failsafe=FailsafeConfig(),
+                        truth=lambda: sim.truth.state, link_timeout_s=10.0)
+    loop = stack.loop
     schedule = _Schedule(proxy, np.random.default_rng(args.seed))
     watch = _Watch(schedule, cert.level, duration_s)
     crashes: list[str] = []
@@ -185,8 +183,7 @@ def main(argv=None) -> int:
     sim.start_thread()
     summary = None
     try:
-        summary = FlightService(link, loop, link_timeout_s=10.0).run(wall_timeout_s=duration_s * 20 + 300,
-                                                                     until=watch)
+        summary = stack.service.run(wall_timeout_s=duration_s * 20 + 300, until=watch)
     except Exception as ex:  # noqa: BLE001 - a crash is what the soak counts
         crashes.append(f"service: {ex!r}")
     finally:

@@ -13,7 +13,8 @@ drawn uniformly in the vehicle's box every physics step as in the paper):
              being the next sample's position; governed the same way for PD+NN.
 A run ends at its duration or once the path's end is reached and the vehicle has stayed within
 the settling band of it (below 0.1 m/s) for 3 s. Table: settling time (position error stays
-below 5 % of the 1.4 m step), RMS / max / final position error (SITL truth against the final
+within 2 % of the 1.4 m step to the end: rossgc_mav.apps.experiments, shared with
+tools/evaluate_policy.py), RMS / max / final position error (SITL truth against the final
 target for the step, against the commanded reference for the trajectory), NN fallbacks, % of
 steps with V <= c, when the path's end was reached and how far along the path (lam / lam_end) the
 reference got by the end: the governed S-trajectory, held to V <= 0.5 c about hover points, moves
@@ -31,17 +32,18 @@ import math
 import multiprocessing as mp
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
+from rossgc_mav.apps.experiments import (SETTLING_BAND, STEP_SIZE_M, STEP_TARGET_M, position_error_m, rms,
+                                         s_trajectory, settling_time_s)
 from rossgc_mav.core import paths
+from rossgc_mav.flight.estimation.estimators import ESTIMATORS
 
 __all__ = ["Scenario", "add_arguments", "fly_scenario", "run", "scenarios"]
 
-STEP_TARGET_M = (1.4, 0.0, 0.0)
-SETTLE_BAND = 0.05  # of the step size
 GOVERNOR_FRACTION = 0.5
 PHYSICS_RATE_HZ = 500.0  # RK4 at 2 ms: ample for the 0.02 s motor lag, and half the cost of 1 kHz
 
@@ -86,7 +88,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--governor-fraction", type=float, default=GOVERNOR_FRACTION,
                    help="the governor keeps V <= FRACTION * c (default %(default)s; the monitor re-engages at 0.8)")
     p.add_argument("--alpha", default="random", help="random | off | fixed:a,b,c,d (plant variation)")
-    p.add_argument("--source", choices=("sensors", "state"), default="sensors")
+    p.add_argument("--source", choices=tuple(ESTIMATORS), default="sensors")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-report", action="store_true", help="skip the PNGs")
     p.add_argument("--jobs", type=int, default=2, help="scenarios flown at once (default 2)")
@@ -100,7 +102,7 @@ def _positive(text: str) -> float:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rossgc_mav.apps.serve import StartupError, default_vehicle, load_setup
+    from rossgc_mav.artifacts.flight_setup import StartupError, default_vehicle, load_setup
 
     t_wall = time.monotonic()
     vehicle_path = args.vehicle or default_vehicle(args.certificate)
@@ -137,50 +139,51 @@ def run(args: argparse.Namespace) -> int:
 def _preload(vehicle) -> None:
     """Import the heavy modules (filterpy pulls in scipy.stats) and load the compiled kernels
     (compiled once on a fresh machine) before the workers fork, so that they inherit them."""
+    import importlib
+
     from sim.plant import Plant
 
-    from rossgc_mav.apps import report  # noqa: F401
-    from rossgc_mav.flight.log import flightlog  # noqa: F401
     from rossgc_mav.flight.estimation.estimators import make_estimator
 
+    for heavy in ("rossgc_mav.apps.report", "rossgc_mav.flight.log.flightlog"):  # imported for their import time
+        importlib.import_module(heavy)
     Plant(vehicle).truth()
     make_estimator("sensors", gravity_m_s2=vehicle.gravity_m_s2)
 
 
 def fly_scenario(sc: Scenario, setup, out: Path, alpha: str, source: str, seed: int, plots: bool = True,
                  governor_fraction: float = GOVERNOR_FRACTION) -> dict:
-    """Fly one scenario with the checked ``setup`` (serve.FlightSetup) against its own SITL in this
+    """Fly one scenario with the checked ``setup`` (artifacts.flight_setup.FlightSetup) against its own SITL in this
     process; log it to <out>/<name>.mcap, plot it to <out>/<name>-report/, return its metrics."""
     from sim.plant import AlphaSpec
     from sim.px4_sim import Px4Sim
 
     from rossgc_mav.flight import reference as refmod
-    from rossgc_mav.flight.controller import Controller
-    from rossgc_mav.flight.estimation.estimators import make_estimator
     from rossgc_mav.flight.log.flightlog import FlightLog
+    from rossgc_mav.flight.stack import build_stack
     from rossgc_mav.links.px4 import Px4Link
     from rossgc_mav.apps.serve import SENSOR_PERIOD_S
-    from rossgc_mav.flight.service import ControlLoop, FlightService
 
     cert = setup.certificate
     gov = refmod.Governor(cert.P, cert.level, governor_fraction) if (sc.governed and cert is not None) else None
     if sc.kind == "step":
         ref = refmod.line([0, 0, 0], STEP_TARGET_M, 2.0, governor=gov) if gov else refmod.setpoint(STEP_TARGET_M)
     else:
-        ref = refmod.table6(SENSOR_PERIOD_S, governor=gov)
-    sim = Px4Sim(setup.vehicle, ("127.0.0.1", 0), lockstep=True, seed=seed, alpha=AlphaSpec.parse(alpha),
-                 ground_z_m=None, initial_thrusts_N=setup.model.hover_thrust, physics_rate_hz=PHYSICS_RATE_HZ)
+        ref = refmod.trajectory(s_trajectory(), SENSOR_PERIOD_S, governor=gov)
+    sim = Px4Sim.for_vehicle(setup.vehicle, ("127.0.0.1", 0), lockstep=True, seed=seed, alpha=AlphaSpec.parse(alpha),
+                             ground_z_m=None, initial_thrusts_N=setup.model.hover_thrust,
+                             physics_rate_hz=PHYSICS_RATE_HZ)
     n, e, _ = sim.sensors.earth_field_ned
     link = Px4Link(f"udpout:127.0.0.1:{sim.address[1]}", home=sim.sensors.home)
-    est = make_estimator(source, gravity_m_s2=setup.vehicle.gravity_m_s2, mag_declination_rad=math.atan2(e, n))
     log_path = Path(out) / f"{sc.name}.mcap"
     log = FlightLog(log_path)
-    loop = ControlLoop(Controller(setup.model, setup.K, setup.policy if sc.nn else None), est, ref, certificate=cert, log=log,
-                       truth=lambda: sim.truth.state, keep_history=True)
+    stack = build_stack(setup if sc.nn else replace(setup, policy=None), link, ref, source=source,
+                        mag_declination_rad=math.atan2(e, n), log=log, truth=lambda: sim.truth.state,
+                        keep_history=True)
+    loop = stack.loop
     sim.start_thread()
     try:
-        summary = FlightService(link, loop, source=source).run(sc.duration_s, wall_timeout_s=300.0,
-                                                               until=_Settled())
+        summary = stack.service.run(sc.duration_s, wall_timeout_s=300.0, until=_Settled())
     finally:
         sim.stop()
         sim.close()
@@ -196,7 +199,7 @@ class _Settled:
     HOLD_S = 3.0
 
     def __init__(self):
-        self.band = SETTLE_BAND * float(np.linalg.norm(STEP_TARGET_M))
+        self.band = SETTLING_BAND * STEP_SIZE_M
         self.since = None
 
     def __call__(self, rec) -> bool:
@@ -213,20 +216,16 @@ def _metrics(sc: Scenario, loop, summary) -> dict:
     t = t - t[0]
     pos = np.array([r.truth[0:3] for r in h])
     if sc.kind == "step":
-        err = np.linalg.norm(pos - np.asarray(STEP_TARGET_M), axis=1)
-        band = SETTLE_BAND * np.linalg.norm(STEP_TARGET_M)
+        err = position_error_m(pos, STEP_TARGET_M)
+        settle = settling_time_s(t, err, STEP_SIZE_M)
     else:
-        err = np.linalg.norm(pos - np.array([r.reference.state[0:3] for r in h]), axis=1)
-        band = math.nan
-    settle = math.nan
-    if sc.kind == "step":
-        outside = np.nonzero(err > band)[0]
-        settle = 0.0 if outside.size == 0 else (float(t[outside[-1] + 1]) if outside[-1] + 1 < len(t) else math.nan)
+        err = position_error_m(pos, np.array([r.reference.state[0:3] for r in h]))
+        settle = math.nan
     done = next((float(ti) for ti, r in zip(t, h) if r.reference.done), math.nan)
     lam_end = loop.reference.lam_end
     path_pct = 100.0 if lam_end == 0 else 100.0 * h[-1].reference.lam / lam_end
     return {"scenario": sc.name, "kind": sc.kind, "controller": "PD+NN" if sc.nn else "PD", "governed": sc.governed,
-            "duration_s": float(t[-1]), "settling_s": settle, "rms_error_m": float(np.sqrt(np.mean(err ** 2))),
+            "duration_s": float(t[-1]), "settling_s": settle, "rms_error_m": rms(err),
             "max_error_m": float(err.max()), "final_error_m": float(err[-1]), "fallbacks": summary.fallbacks,
             "certified_pct": 100.0 * summary.certified_fraction, "path_done_s": done,
             "path_pct": path_pct, "steps": summary.steps,
@@ -249,7 +248,7 @@ def _table(rows: list[dict]) -> str:
                      f"{_fmt(r['settling_s'], '8.2f')} {r['rms_error_m']:7.3f} {r['max_error_m']:7.3f} "
                      f"{r['final_error_m']:7.3f} {r['fallbacks']:6d} {_fmt(r['certified_pct'], '7.1f')} "
                      f"{_fmt(r['path_done_s'], '11.2f')} {r['path_pct']:6.1f} {r['duration_s'] / r['wall_s']:7.1f}x")
-    lines.append(f"settle: position error stays below {SETTLE_BAND:.0%} of the step; errors are SITL truth vs the "
+    lines.append(f"settle: position error stays below {SETTLING_BAND:.0%} of the step; errors are SITL truth vs the "
                  "final target (step) or the commanded reference (s-traj)")
     return "\n".join(lines)
 

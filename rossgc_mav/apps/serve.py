@@ -21,32 +21,25 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
+import functools
 import math
 import signal
 import sys
 import threading
-from dataclasses import dataclass
 from pathlib import Path
-
-import numpy as np
 
 from rossgc_mav.core import geomag
 from rossgc_mav.core import paths
 from rossgc_mav.flight import reference as refmod
-from rossgc_mav.artifacts.certificate import Certificate, CertificateError, load_certificate
-from rossgc_mav.flight.controller import Controller
-from rossgc_mav.flight.estimation.estimators import make_estimator
+from rossgc_mav.artifacts.certificate import Certificate
+from rossgc_mav.artifacts.flight_setup import StartupError, default_vehicle, load_setup
+from rossgc_mav.flight.estimation.estimators import ESTIMATORS
 from rossgc_mav.flight.failsafe.policy import GCS_LOSS_ACTIONS, FailsafeConfig
-from rossgc_mav.flight.failsafe.supervisor import FailsafeSupervisor
 from rossgc_mav.core.geodetic import GeoOrigin
-from rossgc_mav.core.model import QuadModel, nominal_gain
-from rossgc_mav.artifacts.policy import Policy, PolicyError, check_against_certificate, load_policy
 from rossgc_mav.links.polling import default_spin_s
 from rossgc_mav.gcs.signing import SigningConfig, SigningError, load_key
-from rossgc_mav.core.vehicle import Vehicle, VehicleError, load_vehicle
 
-__all__ = ["FlightSetup", "StartupError", "add_arguments", "build_reference", "default_vehicle", "load_setup", "run"]
+__all__ = ["add_arguments", "build_reference", "run"]
 
 EXIT_REFUSED = 2
 EXIT_NO_FLIGHT = 1  # no sensor data came, or the simulator fell silent
@@ -55,66 +48,12 @@ DEFAULT_POLICY = paths.POLICIES / "iris.npz"
 SENSOR_PERIOD_S = 1.0 / 250.0  # lookahead of trajectory targets: one PX4-simulator sensor period
 
 
-class StartupError(Exception):
-    """The service must not fly with these files; the message says why."""
-
-
-@dataclass(frozen=True)
-class FlightSetup:
-    vehicle: Vehicle
-    model: QuadModel
-    K: np.ndarray  # (4, 12) nominal gain
-    certificate: Certificate | None
-    policy: Policy | None
-
-
-def default_vehicle(cert_path: str) -> str:
-    """The vehicle file a certificate names (its vehicle.source), when that file exists."""
-    try:
-        src = json.loads(Path(cert_path).read_text()).get("vehicle", {}).get("source")
-    except (OSError, ValueError, AttributeError):
-        src = None
-    for cand in (src, None if src is None else paths.DATA_ROOT / src):
-        if cand and Path(cand).is_file():
-            return str(cand)
-    return str(paths.DEFAULT_VEHICLE)
-
-
-def load_setup(vehicle_path, certificate_path, policy_path) -> FlightSetup:
-    """Load and cross-check vehicle, certificate and policy; StartupError when any check fails.
-    certificate_path may be None only without a policy (PD only, no monitor)."""
-    try:
-        vehicle = load_vehicle(vehicle_path)
-    except VehicleError as e:
-        raise StartupError(str(e)) from None
-    K = nominal_gain(vehicle)
-    cert = None
-    if certificate_path is not None:
-        try:
-            cert = load_certificate(certificate_path)
-            cert.check_vehicle(vehicle, K)
-        except CertificateError as e:
-            raise StartupError(str(e)) from None
-        if not cert.verified:
-            raise StartupError(f"{certificate_path}: verified is false: the certificate did not pass its check")
-    policy = None
-    if policy_path is not None:
-        if cert is None:
-            raise StartupError(f"{policy_path}: a policy needs a certificate (--certificate)")
-        try:
-            policy = load_policy(policy_path)
-            check_against_certificate(policy, certificate_path, cert.lipschitz_bound)
-        except PolicyError as e:
-            raise StartupError(str(e)) from None
-    return FlightSetup(vehicle, QuadModel.from_vehicle(vehicle), K, cert, policy)
-
-
 def build_reference(setpoint: str | None, trajectory: str | None, certificate: Certificate | None,
                     governor_fraction: float | None, speed_m_s: float = 1.0,
                     trajectory_altitude_m: float = 0.0) -> refmod.PathReference:
-    """--setpoint "x,y,z,yaw" (m, m, m, rad; paper frame) or --trajectory table6 (flown
-    trajectory_altitude_m [m] up); with a governor fraction (and a certificate) the move is governed
-    on V <= fraction * c."""
+    """--setpoint "x,y,z,yaw" (m, m, m, rad; paper frame) or --trajectory NAME (one of
+    reference.PATHS, flown trajectory_altitude_m [m] up); with a governor fraction (and a
+    certificate) the move is governed on V <= fraction * c."""
     gov = None
     if governor_fraction is not None:
         if certificate is None:
@@ -123,17 +62,19 @@ def build_reference(setpoint: str | None, trajectory: str | None, certificate: C
             raise StartupError(f"--governor must lie in (0, 1], found {governor_fraction}")
         gov = refmod.Governor(certificate.P, certificate.level, governor_fraction)
     if trajectory is not None:
-        if trajectory != "table6":
-            raise StartupError(f"--trajectory: only 'table6' is built in, found {trajectory!r}")
+        if trajectory not in refmod.PATHS:
+            raise StartupError(f"--trajectory must be one of {', '.join(refmod.PATHS)}, found {trajectory!r}")
         if not math.isfinite(trajectory_altitude_m):
             raise StartupError(f"--trajectory-altitude must be a number of metres, found {trajectory_altitude_m}")
-        return refmod.table6(SENSOR_PERIOD_S, governor=gov, altitude_m=trajectory_altitude_m)
-    if trajectory_altitude_m != 0.0:
-        raise StartupError("--trajectory-altitude moves a --trajectory; a --setpoint carries its own height")
-    x, y, z, yaw = _parse_setpoint(setpoint or "0,0,0,0")
-    if gov is None:
-        return refmod.setpoint([x, y, z], yaw)
-    return refmod.line(None, [x, y, z], speed_m_s, yaw, governor=gov)
+        kind, target, yaw = trajectory, (0.0, 0.0, 0.0), 0.0
+    else:
+        if trajectory_altitude_m != 0.0:
+            raise StartupError("--trajectory-altitude moves a --trajectory; a --setpoint carries its own height")
+        x, y, z, yaw = _parse_setpoint(setpoint or "0,0,0,0")
+        kind, target = "setpoint" if gov is None else "line", (x, y, z)  # governed: a line from the first estimate
+    spec = refmod.ReferenceSpec(target_m=target, yaw_rad=yaw, speed_m_s=speed_m_s, lookahead_s=SENSOR_PERIOD_S,
+                                altitude_m=trajectory_altitude_m, governor=gov)
+    return refmod.make_reference(kind, spec)
 
 
 def _parse_targets(text: str) -> tuple[tuple[str, int], ...]:
@@ -206,11 +147,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", default=None, help="policy .npz; without it the service flies PD only")
     p.add_argument("--log", default=None, help="write the flight log (MCAP) here")
     p.add_argument("--log-raw", action="store_true", help="also log every received MAVLink message")
-    p.add_argument("--source", choices=("sensors", "state"), default="sensors",
+    p.add_argument("--source", choices=tuple(ESTIMATORS), default="sensors",
                    help="estimate from HIL_SENSOR+HIL_GPS (INS EKF) or from HIL_STATE_QUATERNION (KF)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--setpoint", default=None, help="x,y,z,yaw [m, m, m, rad], paper frame (NWU); default 0,0,0,0")
-    g.add_argument("--trajectory", default=None, help="'table6': the paper's min-snap S-trajectory")
+    g.add_argument("--trajectory", choices=refmod.PATHS, default=None,
+                   help="'table6': the paper's min-snap S-trajectory")
     p.add_argument("--trajectory-altitude", type=float, default=0.0, metavar="M",
                    help="fly --trajectory this many metres up (paper z, default 0: the waypoints' own height; "
                         "from the ground, e.g. 2: it climbs first)")
@@ -245,8 +187,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from rossgc_mav.flight.log.flightlog import FlightLog
+    from rossgc_mav.flight.stack import build_stack
     from rossgc_mav.links.px4 import Px4Link
-    from rossgc_mav.flight.service import ControlLoop, FlightService
 
     cert_path = args.certificate
     if cert_path is None and DEFAULT_CERTIFICATE.exists():
@@ -289,28 +231,25 @@ def run(args: argparse.Namespace) -> int:
     else:
         link = Px4Link(args.sim, lockstep=not args.no_lockstep, home=home,
                        spin_s=default_spin_s(not args.no_lockstep, args.spin_us))
-    estimator = make_estimator(args.source, gravity_m_s2=setup.vehicle.gravity_m_s2, mag_declination_rad=declination)
-    announce, commanded = link.send_statustext, None
+    announce, gcs = link.send_statustext, None
     if args.gcs:
         from rossgc_mav.gcs.face import GcsFace
         from rossgc_mav.gcs.reference import CommandedReference
 
         face = GcsFace(targets=gcs_targets, signing=signing)
-        reference = commanded = CommandedReference(face, link, certificate_ok=setup.certificate is not None)
         announce = face.announce
-    supervisor = None if args.no_failsafe else FailsafeSupervisor(
-        link, commanded=commanded, config=FailsafeConfig(gcs_loss_action=args.gcs_loss_action))
-    loop = ControlLoop(Controller(setup.model, setup.K, setup.policy), estimator, reference,
-                       certificate=setup.certificate, log=log, log_raw=args.log_raw,
-                       announce=announce, failsafe=supervisor)
+        gcs = functools.partial(CommandedReference, face, certificate_ok=setup.certificate is not None)
+    stack = build_stack(setup, link, None if args.gcs else reference, gcs=gcs, source=args.source,
+                        mag_declination_rad=declination,
+                        failsafe=None if args.no_failsafe else FailsafeConfig(gcs_loss_action=args.gcs_loss_action),
+                        log=log, log_raw=args.log_raw, announce=announce,
+                        on_home=on_home and (lambda h, estimator: on_home(h, estimator, announce)))
     print(f"rossgc serve: {args.sim}, {'real time' if args.no_lockstep else 'lockstep'}: waiting for the "
           "simulator's sensor data (rossgc sitl, jMAVSim, Gazebo ...); Ctrl-C stops and disarms", flush=True)
     stop = threading.Event()
     try:
         with _stop_on_signals(stop):
-            summary = FlightService(link, loop, source=args.source,
-                                    on_home=on_home and (lambda h: on_home(h, estimator, announce))).run(
-                args.duration, wall_timeout_s=args.wall_timeout, stop=stop)
+            summary = stack.service.run(args.duration, wall_timeout_s=args.wall_timeout, stop=stop)
     finally:
         if log is not None:
             log.close()

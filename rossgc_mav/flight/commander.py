@@ -225,6 +225,29 @@ class Commander:
 
     # --- public ---------------------------------------------------------------------------------
     def update(self, t_s: float, inputs: CommanderInputs) -> CommanderOutput:
+        """Answer this step's commands, advance the mode machine and give the reference.
+
+        Parameters
+        ----------
+        t_s : float
+            Time of this step [s], any monotonic origin; a step back in time counts as dt = 0.
+        inputs : CommanderInputs
+            ``state`` (12,) estimate in paper frame (x y z [m] NWU, phi theta psi [rad],
+            vx vy vz [m/s], p q r [rad/s]), estimator and certificate health, and the commands
+            received since the last step, answered in order.
+
+        Returns
+        -------
+        CommanderOutput
+            Armed flag, mode, landed state, ``reference`` (12,) in the same state order and
+            frame, ``home_m`` (3,) NWU [m], one :class:`Verdict` per command, events to announce
+            and the mission progress.
+
+        Raises
+        ------
+        ValueError
+            ``inputs.state`` is not of shape (12,).
+        """
         s = np.asarray(inputs.state, dtype=float)
         if s.shape != (12,):
             raise ValueError(f"CommanderInputs.state must have shape (12,), found {s.shape}")

@@ -9,6 +9,10 @@ lam advances with time at ``rate`` per second from the first sample on:
   position one control period ahead ("the next sample instant", paper §V-B);
 - :func:`line`: from a start to a target at a speed [m/s] (lam = distance along the line).
 
+:data:`REFERENCES` names the ones a command line can ask for ("setpoint", "line", "table6"), each a
+factory of a :class:`ReferenceSpec`; :func:`make_reference` builds one, and the named paths among
+them (:data:`PATHS`) are the choices of ``rossgc serve --trajectory``.
+
 A :class:`Governor` (reference governor) advances lam only as far as keeps
 V(estimate - reference) = s^T P s <= fraction * c, so the vehicle stays inside the certified set
 and the NN stays engaged on long moves; when the vehicle lags, the reference waits for it. It
@@ -17,6 +21,7 @@ before the first point that leaves the bound.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -26,7 +31,8 @@ from rossgc_mav.core.trajectory import TABLE6_TIMES_S, TABLE6_WAYPOINTS_M, Traje
 from rossgc_mav.core.vehicle import N_STATE
 from rossgc_mav.flight.messages import ReferenceSample
 
-__all__ = ["GOVERNOR_FRACTION", "Governor", "PathReference", "line", "setpoint", "table6", "trajectory"]
+__all__ = ["GOVERNOR_FRACTION", "Governor", "PATHS", "PathReference", "REFERENCES", "ReferenceSpec", "line",
+           "make_reference", "setpoint", "table6", "trajectory"]
 
 GOVERNOR_FRACTION = 0.5  # keep V <= 0.5 c: margin below the monitor's re-engage level 0.8 c
 _GRID = 32  # points per governor grid; two grids resolve (lam_next - lam) / 1024
@@ -131,6 +137,28 @@ class PathReference:
         return self.sample(t_s, est.state if est.healthy else None)
 
 
+@dataclass(frozen=True)
+class ReferenceSpec:
+    """What to fly, as a command line says it; each factory of REFERENCES reads the fields it needs."""
+
+    target_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # setpoint / line end, paper frame [m]
+    yaw_rad: float = 0.0  # [rad]
+    speed_m_s: float = 1.0  # along a line [m/s]
+    lookahead_s: float = 0.004  # a trajectory's target lead: one control period [s]
+    altitude_m: float = 0.0  # a named path flown this much higher [m]
+    governor: Governor | None = None
+
+
+def make_reference(kind: str, spec: ReferenceSpec) -> PathReference:
+    """The reference ``kind`` (a key of :data:`REFERENCES`) for ``spec``; ValueError naming the
+    choices for another kind."""
+    try:
+        factory = REFERENCES[kind]
+    except KeyError:
+        raise ValueError(f"reference must be one of {', '.join(map(repr, REFERENCES))}, found {kind!r}") from None
+    return factory(spec)
+
+
 def setpoint(position_m, yaw_rad: float = 0.0) -> PathReference:
     """Fixed position [m] (3,) and yaw [rad]."""
     p = _vec3(position_m, "setpoint position")
@@ -189,6 +217,16 @@ def table6(lookahead_s: float, governor: Governor | None = None, altitude_m: flo
     altitude_m [m] higher (a vehicle that starts on the ground needs one)."""
     return trajectory(min_snap(TABLE6_WAYPOINTS_M, TABLE6_TIMES_S), lookahead_s, governor=governor,
                       offset_m=(0.0, 0.0, altitude_m))
+
+
+# kind -> factory of a ReferenceSpec: hold a point (ungoverned), fly to it from the first estimate
+# (governed or not), or a named path
+REFERENCES: dict[str, Callable[[ReferenceSpec], PathReference]] = {
+    "setpoint": lambda spec: setpoint(spec.target_m, spec.yaw_rad),
+    "line": lambda spec: line(None, spec.target_m, spec.speed_m_s, spec.yaw_rad, governor=spec.governor),
+    "table6": lambda spec: table6(spec.lookahead_s, governor=spec.governor, altitude_m=spec.altitude_m),
+}
+PATHS = ("table6",)  # the REFERENCES that are a whole path of their own (no target)
 
 
 def _vec3(x, what: str) -> np.ndarray:

@@ -1,18 +1,23 @@
 """The GCS face as the service's reference source: ground stations and APIs (MAVSDK, QGroundControl,
 MAVProxy) arm, take off, land, fly setpoints and missions, and the control loop follows.
 
-Each control step :meth:`CommandedReference.sample_for` polls the GCS face (rossgc_mav/gcs.py), runs the
-commander (rossgc_mav/commander.py) on the estimate, answers and announces, publishes telemetry,
-arms or disarms the simulator link, and returns the commander's reference. It has the interface of
-``reference.PathReference`` for the loop, so the ControlLoop is unchanged (``sample_for(t_s, estimate)``, which the loop calls with the Estimate it already made).
+A control step has two halves (rossgc_mav.flight.ports: Reference, AfterSend):
+- :meth:`CommandedReference.sample_for`, inside the timed sensor -> actuator window: the commander
+  (rossgc_mav/flight/commander.py, pure) runs on the loop's estimate with the commands received after
+  the previous step, asks the arming arbiter for its armed state, and returns its reference;
+- :meth:`CommandedReference.after_send`, once the actuator command is out: the socket work of the
+  GCS face (rossgc_mav/gcs/face.py) - answers to those commands, announcements, telemetry, and the
+  poll for new commands. A command therefore takes effect at the step after it was received.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from rossgc_mav.flight.commander import Commander, CommanderConfig, CommanderInputs
-from rossgc_mav.gcs.face import GcsFace, Telemetry
-from rossgc_mav.flight.messages import ReferenceSample
+from rossgc_mav.flight.arming import ArmingArbiter
+from rossgc_mav.flight.commander import Commander, CommanderConfig, CommanderInputs, CommanderOutput
+from rossgc_mav.gcs.face import GcsFace
+from rossgc_mav.gcs.telemetry import Telemetry
+from rossgc_mav.flight.messages import Estimate, ReferenceSample, StepRecord
 
 __all__ = ["CommandedReference"]
 
@@ -21,33 +26,59 @@ class CommandedReference:
     """Parameters
     ----------
     face : GcsFace (already bound).
-    link : simulator link; its ``armed`` flag follows the commander (disarmed = motors off).
+    arming : the simulator link's arming arbiter; it is asked for the commander's armed state every
+        step (disarmed = motors off).
     certificate_ok : a verified certificate is loaded (arming needs it).
+    config : the commander's parameters (PX4 names), default CommanderConfig().
     """
 
-    def __init__(self, face: GcsFace, link, *, certificate_ok: bool, config: CommanderConfig | None = None):
-        self.face, self.link = face, link
+    def __init__(self, face: GcsFace, arming: ArmingArbiter, *, certificate_ok: bool,
+                 config: CommanderConfig | None = None):
+        self.face, self.arming = face, arming
         self.certificate_ok = certificate_ok
         self.commander = Commander(config or CommanderConfig())
-        self.last = None  # CommanderOutput of the last step
+        self.last: CommanderOutput | None = None  # the commander's output of the last step
+        self._received: tuple = ()  # commands of the face's last poll, for the next step
         self._injected: list = []  # commands from the failsafe, given to the commander next step
+        self._unsent: tuple[CommanderOutput, Estimate, int] | None = None  # a step whose answers are due
 
-    def sample_for(self, t_s: float, est) -> ReferenceSample:
-        """The commander's reference for the loop's Estimate (state, health and covariance are used
-        even while unhealthy: arming checks and telemetry need them)."""
-        state = est.state if np.all(np.isfinite(est.state)) else np.zeros(12)
-        from_face = self.face.poll()
+    def sample_for(self, t_s: float, est: Estimate) -> ReferenceSample:
+        """The commander's reference (12,) for the loop's Estimate at t_s [s] (state, health and
+        covariance are used even while unhealthy: arming checks and telemetry need them)."""
+        state = _finite_state(est)
+        received, self._received = self._received, ()
         injected, self._injected = tuple(self._injected), []
         out = self.commander.update(t_s, CommanderInputs(state, est.healthy, self.certificate_ok,
-                                                         from_face + injected))
-        self.face.answer(out.verdicts[:len(from_face)])  # the failsafe's own commands get no ACK
-        for e in out.events:
-            self.face.announce(e)
-        self.face.publish(Telemetry.from_commander(out, state, est.healthy, self.certificate_ok,
-                                                   state_std=np.sqrt(np.maximum(est.cov_diag, 0.0))))
-        self.link.armed = out.armed
-        self.last = out
+                                                         received + injected))
+        self.arming.request(out.armed)
+        self.last, self._unsent = out, (out, est, len(received))
         return ReferenceSample(t_s, np.asarray(out.reference, dtype=float), 0.0, False)
+
+    def after_send(self, rec: StepRecord) -> None:
+        """The face's socket work, off the sensor -> actuator window: answer the step's commands,
+        announce its events, publish telemetry, then poll for the commands of the next step."""
+        if self._unsent is not None:
+            out, est, n_received = self._unsent
+            self._unsent = None
+            self.face.answer(out.verdicts[:n_received])  # the failsafe's own commands get no ACK
+            for e in out.events:
+                self.face.announce(e)
+            self.face.publish(Telemetry.from_commander(out, _finite_state(est), est.healthy, self.certificate_ok,
+                                                       state_std=np.sqrt(np.maximum(est.cov_diag, 0.0))))
+        self._received = self.face.poll()  # (the face drops, and counts, commands never answered)
+
+    @property
+    def last_heard_s(self) -> float | None:
+        """Wall clock [s] (the face's) of the last message a ground station sent, None before any."""
+        return self.face.last_heard_s
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.last is not None and self.last.armed)
+
+    @property
+    def landed(self) -> bool:
+        return self.last is None or self.last.landed_state == "ON_GROUND"
 
     def inject(self, command) -> None:
         """Give the commander a command of the service's own (the failsafe's Hold/Land/RTL/Disarm)."""
@@ -55,3 +86,8 @@ class CommandedReference:
 
     def close(self) -> None:
         self.face.close()
+
+
+def _finite_state(est: Estimate) -> np.ndarray:
+    """The estimate's (12,) state, zeros while it is not finite (before the filter converged)."""
+    return est.state if np.all(np.isfinite(est.state)) else np.zeros(12)

@@ -6,6 +6,7 @@ from certify.check import linear_counterexample
 from certify.gains import lqr_gain
 from certify.lmi import assemble, assembled_matrix, solve_lmi
 from certify.search import SearchConfig, level_set, search
+from certify.variants import QC_VARIANTS
 
 
 def _solve(model, K, vehicle, frac, L, variant, nn_qc="l2"):
@@ -63,3 +64,20 @@ def test_search_grows_from_S0_and_level_set_respects_limits(model, vehicle):
     r = res.L * np.linalg.norm(S, axis=1, keepdims=True)
     assert np.max(t + r) <= vehicle.max_thrust_N + 1e-6
     assert np.min(t - r) >= vehicle.min_thrust_N - 1e-6
+
+
+@pytest.mark.parametrize("name", list(QC_VARIANTS))
+def test_each_variant_needs_what_its_registry_entry_says(model, K_pd, vehicle, name):
+    qc = QC_VARIANTS[name]
+    lo, hi = box_from_groups(np.array(vehicle.S0_half_width) * 0.1)
+    b = sound_bounds(model, K_pd, lo, hi, 0.1, vehicle.alpha_lower, vehicle.alpha_upper, structured=qc.structured,
+                     splits=2)
+    prob = assemble(model, K_pd, b, 0.1, vehicle.alpha_lower, vehicle.alpha_upper, name)
+    assert (len(prob.lifted) > 0) == ("lam" in qc.multipliers)
+    assert (len(prob.alpha_rows) > 0) == ("mu" in qc.multipliers)
+    other = sound_bounds(model, K_pd, lo, hi, 0.1, vehicle.alpha_lower, vehicle.alpha_upper,
+                         structured=not qc.structured, splits=2)
+    with pytest.raises(ValueError, match="sector bounds"):
+        assemble(model, K_pd, other, 0.1, vehicle.alpha_lower, vehicle.alpha_upper, name)
+    with pytest.raises(ValueError, match="must be one of"):
+        assemble(model, K_pd, b, 0.1, vehicle.alpha_lower, vehicle.alpha_upper, name, "no-such-qc")

@@ -11,7 +11,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 
 from rossgc_mav.flight.commander import Commander, CommanderInputs
-from rossgc_mav.gcs.face import GcsFace, Telemetry
+from rossgc_mav.gcs.face import GcsFace
+from rossgc_mav.gcs.telemetry import Telemetry
 from rossgc_mav.gcs.signing import (KEY_BYTES, MUST_BE_SIGNED, SignatureChecker, SigningConfig, SigningError, Verdict,
                                 load_key, must_be_signed, sign_outgoing, signing_timestamp)
 

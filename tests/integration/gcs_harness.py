@@ -18,7 +18,8 @@ import numpy as np
 
 from rossgc_mav.flight.commander import Commander, CommanderConfig, CommanderInputs, CommanderOutput
 from rossgc_mav.core.frames import wrap_pi
-from rossgc_mav.gcs.face import GcsFace, Telemetry
+from rossgc_mav.gcs.face import GcsFace
+from rossgc_mav.gcs.telemetry import Telemetry
 from rossgc_mav.core.model import QuadModel, nominal_gain
 
 

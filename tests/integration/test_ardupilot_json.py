@@ -16,12 +16,11 @@ from rossgc_mav.apps import cli
 from rossgc_mav.flight import reference as refmod
 from rossgc_mav.links.ardupilot import ArduPilotJsonLink, parse_sim
 from rossgc_mav.links.ardupilot_wire import pack_servo, pwm_from_controls, unpack_servo
-from rossgc_mav.flight.controller import Controller
 from rossgc_mav.core.actuators import command_from_thrust
-from rossgc_mav.flight.estimation.estimators import StateKf, make_estimator
+from rossgc_mav.flight.estimation.estimators import StateKf
 from rossgc_mav.core.paths import DEFAULT_VEHICLE, VEHICLES
-from rossgc_mav.apps.serve import load_setup
-from rossgc_mav.flight.service import ControlLoop, FlightService
+from rossgc_mav.artifacts.flight_setup import load_setup
+from rossgc_mav.flight.stack import build_stack
 from rossgc_mav.core.vehicle import load_vehicle
 from sim.ardupilot_json import ArduPilotJsonSim
 from rossgc_mav.links.ardupilot_wire import encode_reply
@@ -386,12 +385,11 @@ def test_service_holds_hover_on_the_json_backend_with_the_state_estimator(model)
                            initial_state=_state(5.0), initial_thrusts_N=setup.model.hover_thrust)
     sim.start_thread()
     link = ArduPilotJsonLink(sim.address)
-    estimator = make_estimator("state", gravity_m_s2=setup.vehicle.gravity_m_s2)
-    loop = ControlLoop(Controller(setup.model, setup.K, setup.policy), estimator, refmod.setpoint([0, 0, 5]),
-                       certificate=None, truth=lambda: sim.truth.state, keep_history=True,
-                       announce=link.send_statustext)
+    stack = build_stack(setup, link, refmod.setpoint([0, 0, 5]), source="state", truth=lambda: sim.truth.state,
+                        keep_history=True, announce=link.send_statustext)
+    loop, estimator = stack.loop, stack.estimator
     try:
-        summary = FlightService(link, loop, source="state").run(3.0, wall_timeout_s=60)
+        summary = stack.service.run(3.0, wall_timeout_s=60)
     finally:
         sim.close()
         link.close()

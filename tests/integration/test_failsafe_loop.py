@@ -11,12 +11,10 @@ import numpy as np
 
 from rossgc_mav.core import paths
 from rossgc_mav.flight import reference as refmod
-from rossgc_mav.flight.controller import Controller
-from rossgc_mav.flight.estimation.estimators import make_estimator
-from rossgc_mav.flight.failsafe.supervisor import FailsafeSupervisor
+from rossgc_mav.artifacts.flight_setup import default_vehicle, load_setup
+from rossgc_mav.flight.failsafe.policy import FailsafeConfig
+from rossgc_mav.flight.stack import build_stack
 from rossgc_mav.links.px4 import Px4Link
-from rossgc_mav.apps.serve import default_vehicle, load_setup
-from rossgc_mav.flight.service import ControlLoop, FlightService
 from sim.px4_sim import Px4Sim
 from sim.fault_proxy import FaultProxy
 from pymavlink.dialects.v20 import common as mav
@@ -25,18 +23,17 @@ from pymavlink.dialects.v20 import common as mav
 def test_gps_dropout_triggers_failsafe_and_the_vehicle_stays_safe():
     cert = str(paths.CERTIFICATES / "iris.json")
     setup = load_setup(default_vehicle(cert), cert, str(paths.POLICIES / "iris.npz"))
-    sim = Px4Sim(setup.vehicle, ("127.0.0.1", 0), lockstep=True, seed=1, ground_z_m=None,
-                 initial_thrusts_N=setup.model.hover_thrust, physics_rate_hz=500.0)
+    sim = Px4Sim.for_vehicle(setup.vehicle, ("127.0.0.1", 0), lockstep=True, seed=1, ground_z_m=None,
+                             initial_thrusts_N=setup.model.hover_thrust, physics_rate_hz=500.0)
     proxy = FaultProxy(sim.address).start()
     n, e, _ = sim.sensors.earth_field_ned
     link = Px4Link(f"udpout:127.0.0.1:{proxy.address[1]}", home=sim.sensors.home)
-    est = make_estimator("sensors", gravity_m_s2=setup.vehicle.gravity_m_s2, mag_declination_rad=math.atan2(e, n))
-    loop = ControlLoop(Controller(setup.model, setup.K, setup.policy), est, refmod.setpoint([0, 0, 0]),
-                       certificate=setup.certificate, truth=lambda: sim.truth.state, keep_history=True,
-                       failsafe=FailsafeSupervisor(link))
+    stack = build_stack(setup, link, refmod.setpoint([0, 0, 0]), mag_declination_rad=math.atan2(e, n),
+                        failsafe=FailsafeConfig(), truth=lambda: sim.truth.state, keep_history=True)
+    loop = stack.loop
     sim.start_thread()
     stop = threading.Event()
-    th = threading.Thread(target=lambda: FlightService(link, loop).run(wall_timeout_s=60, stop=stop), daemon=True)
+    th = threading.Thread(target=lambda: stack.service.run(wall_timeout_s=60, stop=stop), daemon=True)
     th.start()
 
     def sensor_time_s():

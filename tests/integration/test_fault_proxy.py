@@ -5,8 +5,11 @@ import json
 import math
 import socket
 import struct
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import common as mav
@@ -258,11 +261,12 @@ def test_cli_runs_for_its_duration_and_prints_counters(capsys):
     assert main(["--upstream", "127.0.0.1:9", "--loss", "0.9", "--duration", "0.1"]) == 2
 
 
-def test_soak_flies_a_short_lockstep_run_through_the_proxy(capsys):
-    """tools/soak.py on the service's public factories (the 10-minute run is for the report)."""
-    from tools.soak import main as soak
-
-    rc = soak(["--minutes", "0.05"])
-    out = json.loads(capsys.readouterr().out)
-    assert rc == 0 and out["crashes"] == 0 and out["minutes_simulated"] >= 0.05 - 1e-6
+def test_soak_flies_a_short_lockstep_run_through_the_proxy():
+    """tools/soak.py, run as a script, on the service's public factories (the 10-minute run is for the report)."""
+    repo = Path(__file__).resolve().parents[2]
+    proc = subprocess.run([sys.executable, "tools/soak.py", "--minutes", "0.05"], cwd=repo, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["crashes"] == 0 and out["minutes_simulated"] >= 0.05 - 1e-6
     assert out["max_position_error_m"] < 0.5

@@ -20,14 +20,14 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from rossgc_mav.flight.commander import Commander, CommanderInputs, Verdict
-from rossgc_mav.flight.controller import Controller
-from rossgc_mav.flight.estimation.estimators import make_estimator
-from rossgc_mav.gcs.face import GcsFace, Telemetry
+from rossgc_mav.artifacts.flight_setup import FlightSetup
+from rossgc_mav.gcs.face import GcsFace
+from rossgc_mav.gcs.telemetry import Telemetry
 from rossgc_mav.core.geodetic import PX4_SITL_ORIGIN
 from rossgc_mav.core.model import nominal_gain
 from rossgc_mav.flight import reference as refmod
 from rossgc_mav.links.px4 import Px4Link
-from rossgc_mav.flight.service import ControlLoop, FlightService
+from rossgc_mav.flight.stack import build_stack
 from sim.px4_sim import Px4Sim
 
 N_SITL, N_GCS, N_SERVICE = 45_000, 40_000, 20_000  # >= 1e5 in all
@@ -121,7 +121,7 @@ SITL_TYPES = ["HEARTBEAT", "HIL_ACTUATOR_CONTROLS", "COMMAND_LONG", "HIL_SENSOR"
 
 
 def test_sitl_survives_hostile_datagrams(vehicle, model):
-    sim = Px4Sim(vehicle, ("127.0.0.1", 0), lockstep=True, seed=1, physics_rate_hz=500.0)
+    sim = Px4Sim.for_vehicle(vehicle, ("127.0.0.1", 0), lockstep=True, seed=1, physics_rate_hz=500.0)
     fz = Fuzzer(1, SITL_TYPES)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
@@ -130,7 +130,7 @@ def test_sitl_survives_hostile_datagrams(vehicle, model):
     try:
         sock.sendto(fz.message(mav.MAVLink_heartbeat_message, base_mode=128), sim.address)  # become the peer
         time.sleep(0.05)
-        t0, worst = time.monotonic(), 0.0
+        t0 = time.monotonic()
         for i in range(N_SITL):
             (other if i % 50 == 0 else sock).sendto(fz.datagram(), sim.address)
             if i % BATCH == BATCH - 1:
@@ -254,10 +254,9 @@ def test_service_link_survives_hostile_datagrams(vehicle, model, source):
     sim_sock.bind(("127.0.0.1", 0))
     sim_sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
     link = Px4Link(f"udpout:127.0.0.1:{sim_sock.getsockname()[1]}", home=PX4_SITL_ORIGIN)
-    est = make_estimator(source, gravity_m_s2=vehicle.gravity_m_s2)
-    loop = ControlLoop(Controller(model, nominal_gain(vehicle)), est, refmod.setpoint([0, 0, 0]),
-                       certificate=None, keep_history=True)
-    svc = FlightService(link, loop, source=source, link_timeout_s=30.0)
+    stack = build_stack(FlightSetup(vehicle, model, nominal_gain(vehicle), None, None), link,
+                        refmod.setpoint([0, 0, 0]), source=source, keep_history=True, link_timeout_s=30.0)
+    loop, svc = stack.loop, stack.service
     stop = threading.Event()
     result = {}
 
@@ -340,9 +339,9 @@ def _one_service(vehicle, model):
     sim_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sim_sock.bind(("127.0.0.1", 0))
     link = Px4Link(f"udpout:127.0.0.1:{sim_sock.getsockname()[1]}", home=PX4_SITL_ORIGIN)
-    loop = ControlLoop(Controller(model, nominal_gain(vehicle)), make_estimator("sensors", gravity_m_s2=9.81),
-                       refmod.setpoint([0, 0, 0]), certificate=None)
-    return sim_sock, link, loop, FlightService(link, loop, link_timeout_s=30.0)
+    stack = build_stack(FlightSetup(vehicle, model, nominal_gain(vehicle), None, None), link,
+                        refmod.setpoint([0, 0, 0]), link_timeout_s=30.0)
+    return sim_sock, link, stack.loop, stack.service
 
 
 def _fly_with(vehicle, model, frames_after_hello):

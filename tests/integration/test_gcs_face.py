@@ -12,7 +12,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from rossgc_mav.flight.commander import Arm, SetMode, SetParam, Setpoint, Takeoff, Verdict
-from rossgc_mav.gcs.face import PX4_MODES, GcsFace, Telemetry
+from rossgc_mav.gcs.face import GcsFace
+from rossgc_mav.gcs.telemetry import PX4_MODES, Telemetry
 from rossgc_mav.core.geodetic import PX4_SITL_ORIGIN
 
 

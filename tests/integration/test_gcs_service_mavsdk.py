@@ -8,17 +8,14 @@ import math
 import socket
 import threading
 
-import numpy as np
 import pytest
 
 from rossgc_mav.core import paths
-from rossgc_mav.flight.controller import Controller
-from rossgc_mav.flight.estimation.estimators import make_estimator
+from rossgc_mav.artifacts.flight_setup import default_vehicle, load_setup
+from rossgc_mav.flight.stack import build_stack
 from rossgc_mav.gcs.face import GcsFace
 from rossgc_mav.gcs.reference import CommandedReference
 from rossgc_mav.links.px4 import Px4Link
-from rossgc_mav.apps.serve import default_vehicle, load_setup
-from rossgc_mav.flight.service import ControlLoop, FlightService
 from sim.px4_sim import Px4Sim
 
 mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
@@ -40,18 +37,16 @@ def flying_service():
     cert = str(paths.CERTIFICATES / "iris.json")
     setup = load_setup(default_vehicle(cert), cert, str(paths.POLICIES / "iris.npz"))
     sim_port, api_port = _free_port(), _free_port()
-    sim = Px4Sim(setup.vehicle, ("127.0.0.1", sim_port), lockstep=True, seed=0)
+    sim = Px4Sim.for_vehicle(setup.vehicle, ("127.0.0.1", sim_port), lockstep=True, seed=0)
     sim.start_thread()
     link = Px4Link(f"udpout:127.0.0.1:{sim_port}", lockstep=True)
     n, e, _ = sim.sensors.earth_field_ned
-    est = make_estimator("sensors", gravity_m_s2=setup.vehicle.gravity_m_s2, mag_declination_rad=math.atan2(e, n))
     face = GcsFace(targets=(("127.0.0.1", api_port),))
-    ref = CommandedReference(face, link, certificate_ok=True)
-    loop = ControlLoop(Controller(setup.model, setup.K, setup.policy), est, ref, certificate=setup.certificate,
-                       announce=face.announce)
+    stack = build_stack(setup, link, gcs=lambda arming: CommandedReference(face, arming, certificate_ok=True),
+                        mag_declination_rad=math.atan2(e, n), announce=face.announce)
+    ref = stack.commanded
     stop = threading.Event()
-    service = threading.Thread(target=lambda: FlightService(link, loop).run(wall_timeout_s=120, stop=stop),
-                               daemon=True)
+    service = threading.Thread(target=lambda: stack.service.run(wall_timeout_s=120, stop=stop), daemon=True)
     service.start()
     yield sim, ref, api_port
     stop.set()

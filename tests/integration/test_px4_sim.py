@@ -59,7 +59,7 @@ def make_sim(vehicle):
 
     def make(**kw):
         kw.setdefault("noise", SensorNoise.none())
-        sim = Px4Sim(vehicle, ("127.0.0.1", 0), **kw)
+        sim = Px4Sim.for_vehicle(vehicle, ("127.0.0.1", 0), **kw)
         sim.start_thread()
         pilot = Autopilot(sim)
         sims.append(sim)

@@ -16,15 +16,14 @@ from rossgc_mav.apps import cli
 from rossgc_mav.core import geomag
 from rossgc_mav.flight import reference as refmod
 from rossgc_mav.artifacts.certificate import load_certificate
-from rossgc_mav.flight.controller import Controller
-from rossgc_mav.flight.estimation.estimators import make_estimator
+from rossgc_mav.artifacts.flight_setup import FlightSetup
 from rossgc_mav.flight.log.flightlog import FlightLog, read_log
 from rossgc_mav.core.geodetic import PX4_SITL_ORIGIN
 from rossgc_mav.core.model import nominal_gain
 from rossgc_mav.flight.monitor import Mode
 from rossgc_mav.artifacts.policy import load_policy
 from rossgc_mav.links.px4 import Decoder, Px4Link
-from rossgc_mav.flight.service import ControlLoop, FlightService
+from rossgc_mav.flight.stack import build_stack
 from sim.px4_sim import Px4Sim
 from rossgc_mav.artifacts.standins import standin_certificate, standin_policy
 
@@ -151,8 +150,8 @@ def test_link_speaks_the_simulator_protocol():
 
 # --- the service against the built-in SITL ---------------------------------------------------------
 def _sitl(vehicle, model, **kw):
-    sim = Px4Sim(vehicle, ("127.0.0.1", 0), lockstep=True, seed=1, ground_z_m=None,
-                 initial_thrusts_N=model.hover_thrust, physics_rate_hz=500.0, **kw)
+    sim = Px4Sim.for_vehicle(vehicle, ("127.0.0.1", 0), lockstep=True, seed=1, ground_z_m=None,
+                             initial_thrusts_N=model.hover_thrust, physics_rate_hz=500.0, **kw)
     sim.start_thread()
     return sim
 
@@ -164,10 +163,10 @@ def _declination(sim):
 
 def _service(vehicle, model, sim, reference, *, source="sensors", cert=None, policy=None, log=None, announce=None):
     link = Px4Link(f"udpout:127.0.0.1:{sim.address[1]}", home=PX4_SITL_ORIGIN)
-    est = make_estimator(source, gravity_m_s2=vehicle.gravity_m_s2, mag_declination_rad=_declination(sim))
-    loop = ControlLoop(Controller(model, nominal_gain(vehicle), policy), est, reference, certificate=cert,
-                       log=log, truth=lambda: sim.truth.state, keep_history=True, announce=announce)
-    return link, loop, FlightService(link, loop, source=source)
+    stack = build_stack(FlightSetup(vehicle, model, nominal_gain(vehicle), cert, policy), link, reference,
+                        source=source, mag_declination_rad=_declination(sim), log=log, truth=lambda: sim.truth.state,
+                        keep_history=True, announce=announce)
+    return link, stack.loop, stack.service
 
 
 @pytest.mark.parametrize("source", ["sensors", "state"])
@@ -382,8 +381,8 @@ def test_serve_stops_cleanly_on_sigint_and_fails_without_a_simulator(vehicle, mo
 
 
 def test_service_keeps_hover_against_a_real_time_simulator(vehicle, model):
-    sim = Px4Sim(vehicle, ("127.0.0.1", 0), lockstep=False, seed=2, ground_z_m=None,
-                 initial_thrusts_N=model.hover_thrust, physics_rate_hz=500.0)
+    sim = Px4Sim.for_vehicle(vehicle, ("127.0.0.1", 0), lockstep=False, seed=2, ground_z_m=None,
+                             initial_thrusts_N=model.hover_thrust, physics_rate_hz=500.0)
     sim.start_thread()
     link, loop, svc = _service(vehicle, model, sim, refmod.setpoint([0, 0, 0]))
     link.lockstep = False
@@ -402,15 +401,15 @@ def test_service_keeps_hover_against_a_real_time_simulator(vehicle, model):
 
 
 def test_service_over_tcp_in_the_4560_layout(vehicle, model):
-    sim = Px4Sim(vehicle, ("127.0.0.1", 0), transport="tcp", lockstep=True, seed=3, ground_z_m=None,
-                 initial_thrusts_N=model.hover_thrust, physics_rate_hz=500.0)
+    sim = Px4Sim.for_vehicle(vehicle, ("127.0.0.1", 0), transport="tcp", lockstep=True, seed=3, ground_z_m=None,
+                             initial_thrusts_N=model.hover_thrust, physics_rate_hz=500.0)
     sim.start_thread()
     link = Px4Link(f"tcp:127.0.0.1:{sim.address[1]}", home=PX4_SITL_ORIGIN)
-    est = make_estimator("sensors", gravity_m_s2=vehicle.gravity_m_s2, mag_declination_rad=_declination(sim))
-    loop = ControlLoop(Controller(model, nominal_gain(vehicle)), est, refmod.setpoint([0, 0, 0]), certificate=None,
-                       truth=lambda: sim.truth.state, keep_history=True)
+    stack = build_stack(FlightSetup(vehicle, model, nominal_gain(vehicle), None, None), link, refmod.setpoint([0, 0, 0]),
+                        mag_declination_rad=_declination(sim), truth=lambda: sim.truth.state, keep_history=True)
+    loop = stack.loop
     try:
-        summary = FlightService(link, loop).run(1.0, wall_timeout_s=30)
+        summary = stack.service.run(1.0, wall_timeout_s=30)
     finally:
         sim.stop()
         link.close()

@@ -16,8 +16,8 @@ Z10 = [0, 0, 10.0] + [0] * 9
 
 @pytest.fixture
 def tcp_sim(vehicle):
-    sim = Px4Sim(vehicle, ("127.0.0.1", 0), transport="tcp", noise=SensorNoise.none(), initial_state=Z10,
-                 initial_thrusts_N=[vehicle.hover_thrust_N] * 4)
+    sim = Px4Sim.for_vehicle(vehicle, ("127.0.0.1", 0), transport="tcp", noise=SensorNoise.none(), initial_state=Z10,
+                             initial_thrusts_N=[vehicle.hover_thrust_N] * 4)
     sim.start_thread()
     yield sim
     sim.close()

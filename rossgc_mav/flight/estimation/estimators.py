@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
@@ -46,7 +47,7 @@ from rossgc_mav.core.frames import dcm_from_quat, dcm_into, quat_from_euler, wra
 from rossgc_mav.core.vehicle import N_STATE
 from rossgc_mav.flight.messages import Estimate, GpsMeasurement, ImuMeasurement, StateMeasurement
 
-__all__ = ["EkfNoise", "HealthLimits", "InsEkf", "StateKf", "make_estimator"]
+__all__ = ["ESTIMATORS", "EkfNoise", "HealthLimits", "InsEkf", "StateKf", "make_estimator"]
 
 _CHI2_999 = {1: 10.83, 6: 22.46}  # chi-square 99.9 % quantiles by degrees of freedom
 _NX = 16  # error states
@@ -81,13 +82,24 @@ class EkfNoise:
 
 
 def make_estimator(source: str, *, gravity_m_s2: float, mag_declination_rad: float | None = 0.0,
-                   limits: HealthLimits = HealthLimits()):
-    """The estimator for a measurement source: "sensors" (INS EKF) or "state" (state KF)."""
-    if source == "sensors":
-        return InsEkf(gravity_m_s2, mag_declination_rad=mag_declination_rad, limits=limits)
-    if source == "state":
-        return StateKf(limits=limits)
-    raise ValueError(f"estimator source must be 'sensors' or 'state', found {source!r}")
+                   limits: HealthLimits = HealthLimits()) -> InsEkf | StateKf:
+    """The estimator for a measurement source, one of :data:`ESTIMATORS`: "sensors" (INS EKF on
+    IMU + GPS + baro + mag) or "state" (state KF on state messages).
+
+    Parameters
+    ----------
+    source : key of ESTIMATORS (the service's --source).
+    gravity_m_s2 : gravity [m/s^2] (the INS EKF's specific-force model).
+    mag_declination_rad : magnetic declination [rad], east positive; None: set later
+        (InsEkf.set_mag_declination). The state KF uses neither.
+    limits : health limits.
+    """
+    try:
+        factory = ESTIMATORS[source]
+    except KeyError:
+        raise ValueError(f"estimator source must be one of {', '.join(map(repr, ESTIMATORS))}, "
+                         f"found {source!r}") from None
+    return factory(gravity_m_s2=gravity_m_s2, mag_declination_rad=mag_declination_rad, limits=limits)
 
 
 # --- quaternion helpers ([w, x, y, z] tuples, body -> world; compiled, also called from Python) ----
@@ -573,3 +585,15 @@ class StateKf:
         elif d[3:6].max() > lim.att_std_rad ** 2:
             reason = f"attitude std {math.sqrt(d[3:6].max()):.3f} rad"
         return Estimate(float(t_s), self.kf.x[:, 0].copy(), d, reason == "", age, reason)
+
+
+def _ins_ekf(*, gravity_m_s2: float, mag_declination_rad: float | None, limits: HealthLimits) -> InsEkf:
+    return InsEkf(gravity_m_s2, mag_declination_rad=mag_declination_rad, limits=limits)
+
+
+def _state_kf(*, gravity_m_s2: float, mag_declination_rad: float | None, limits: HealthLimits) -> StateKf:
+    return StateKf(limits=limits)  # state messages carry attitude and velocity: no gravity, no field
+
+
+# measurement source -> estimator factory (make_estimator; the --source choices of rossgc serve / fly)
+ESTIMATORS: dict[str, Callable[..., InsEkf | StateKf]] = {"sensors": _ins_ekf, "state": _state_kf}

@@ -132,6 +132,25 @@ class Failsafe:
         self.counts = {"degraded": 0, "failsafes": 0, "resumes": 0, "gcs_losses": 0, "disarms": 0}
 
     def update(self, t_s: float, inputs: FailsafeInputs) -> FailsafeDecision:
+        """Advance both chains (data/estimator and GCS link) to ``t_s`` and decide.
+
+        Parameters
+        ----------
+        t_s : float
+            Time of this step [s] on the caller's clock (the clock the ages are measured on).
+        inputs : FailsafeInputs
+            ``data_age_s`` [s] since the last state/sensor message (inf, None or NaN: no data),
+            estimator health, ``gcs_age_s`` [s] since the last GCS message (None: none heard
+            yet), armed and landed flags.
+
+        Returns
+        -------
+        FailsafeDecision
+            Phase, the standing ``action`` (the most severe of both chains), ``allow_nn``, the
+            commander ``command`` to inject on a transition (else None), descent start [s] and
+            rate [m/s], and the transition ``events`` (text of at most 50 characters, with a
+            MAV_SEVERITY).
+        """
         c = self.config
         t = float(t_s)
         events: list[FailsafeEvent] = []

@@ -1,0 +1,166 @@
+"""The control loop of one vehicle, without sockets: measurements in, one control step per sample,
+a :class:`~rossgc_mav.flight.messages.StepRecord` out.
+
+Step order (:meth:`ControlLoop.decide`, everything the actuator command depends on):
+estimator -> failsafe -> reference -> monitor -> controller. The caller sends the command, then
+:meth:`ControlLoop.after_send` does what the command need not wait for: the GCS exchange (its
+commands take effect at the next step), the flight log and the history.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from typing import Callable, Sequence
+
+import numpy as np
+
+from rossgc_mav.artifacts.certificate import Certificate
+from rossgc_mav.flight.controller import Controller, deviation
+from rossgc_mav.flight.log.flightlog import FlightLog
+from rossgc_mav.flight.messages import StepRecord
+from rossgc_mav.flight.monitor import Monitor, REENGAGE_FRACTION, SEVERITY_INFO, SEVERITY_WARNING
+from rossgc_mav.flight.ports import AfterSend, Estimator, Reference, Supervisor
+from rossgc_mav.links.px4 import Received
+
+__all__ = ["ControlLoop"]
+
+_SEVERITY_NOTICE = 5
+
+
+class ControlLoop:
+    """One vehicle's control loop from measurements to actuator channels.
+
+    Parameters
+    ----------
+    controller : Controller (its policy, if any, is engaged by the monitor).
+    estimator : the state estimator (InsEkf or StateKf).
+    reference : the reference (a PathReference, or in GCS mode the CommandedReference).
+    certificate : gives P (12, 12) and the level c; None only without a policy (then V is not computed).
+    log : optional FlightLog; every step writes /estimate, /reference, /control (and /truth).
+    log_raw : also log every received MAVLink message on /raw/<NAME>.
+    truth : optional callable () -> (12,) simulator truth at the current step (SITL runs).
+    keep_history : keep every StepRecord in ``history`` (for evaluation).
+    reengage_fraction : the monitor re-engages the NN at V <= reengage_fraction * c.
+    announce : optional (text, MAV_SEVERITY) -> None for every event (STATUSTEXT).
+    failsafe : optional Supervisor (stale data, divergence, GCS loss); it runs before the reference.
+    after_send : work done after the actuator command is sent, in this order (the GCS exchange).
+    """
+
+    def __init__(self, controller: Controller, estimator: Estimator, reference: Reference, *,
+                 certificate: Certificate | None, log: FlightLog | None = None, log_raw: bool = False,
+                 truth: Callable[[], np.ndarray] | None = None, keep_history: bool = False,
+                 reengage_fraction: float = REENGAGE_FRACTION,
+                 announce: Callable[[str, int], None] | None = None, failsafe: Supervisor | None = None,
+                 after_send: Sequence[AfterSend] = ()):
+        if controller.has_policy and certificate is None:
+            raise ValueError("a policy may only fly with a certificate (the monitor needs P and c)")
+        self.controller, self.estimator, self.reference = controller, estimator, reference
+        self.P = None if certificate is None else np.asarray(certificate.P, dtype=float)
+        level = 1.0 if certificate is None else certificate.level
+        self.monitor = Monitor(level, nn_available=controller.has_policy, reengage_fraction=reengage_fraction)
+        self.log, self.log_raw, self.truth = log, log_raw, truth
+        self.history: list[StepRecord] | None = [] if keep_history else None
+        self.announce = announce
+        self.failsafe = failsafe
+        self._after_send = tuple(after_send)
+        self.events: list[tuple[float, str, int]] = []
+        self.steps = 0
+        self.certified_steps = 0  # steps with V <= c
+        self._healthy: bool | None = None
+        self._t_ns0: float | None = None
+        self._last_t = 0.0
+
+    # --- inputs ------------------------------------------------------------------------------
+    def measure(self, r: Received) -> None:
+        """Feed one decoded message to the estimator (and to the raw log with ``log_raw``)."""
+        if r.kind == "imu":
+            self.estimator.on_imu(r.data)
+        elif r.kind == "gps":
+            self.estimator.on_gps(r.data)
+        elif r.kind == "state":
+            self.estimator.on_state(r.data)
+        if self.log is not None and self.log_raw and r.msg is not None:
+            t = getattr(r.data, "t_s", None)
+            self.log.write(f"/raw/{r.msg.get_type()}", self._t_ns(t), r.msg.to_dict())
+
+    # --- one step ----------------------------------------------------------------------------
+    def step(self, t_s: float) -> StepRecord:
+        """One control step at t_s [s] without a link: :meth:`decide`, then :meth:`after_send`."""
+        rec = self.decide(t_s)
+        self.after_send(rec)
+        return rec
+
+    def decide(self, t_s: float) -> StepRecord:
+        """Everything that the actuator command for the sample at t_s [s] depends on (events
+        included): estimate, failsafe, reference, V = s^T P s, monitor, controller."""
+        est = self.estimator.estimate(t_s)
+        fs = None if self.failsafe is None else self.failsafe.step(t_s, est, self.event)
+        if fs is not None and fs.reference is not None:
+            ref = fs.reference
+        else:
+            ref = self.reference.sample_for(t_s, est)
+        s = deviation(est.state, ref.state)
+        V = float(s @ self.P @ s) if self.P is not None else math.nan
+        decision = self.monitor.update(t_s, 0.0 if self.P is None else V, est.healthy)
+        if fs is not None and not fs.decision.allow_nn:
+            decision = replace(decision, use_nn=False, mode=f"failsafe: {fs.decision.phase}")
+        out = self.controller.step(t_s, s, decision.use_nn)
+        self.steps += 1
+        if self.P is not None and V <= self.monitor.level:
+            self.certified_steps += 1
+        if self._healthy is not None and est.healthy != self._healthy:
+            self.event(t_s, "estimate healthy" if est.healthy else f"estimate unhealthy: {est.reason}",
+                       _SEVERITY_NOTICE if est.healthy else SEVERITY_WARNING)
+        self._healthy = est.healthy
+        if decision.event:
+            self.event(t_s, decision.event, decision.severity)
+        truth = None if self.truth is None else np.asarray(self.truth(), dtype=float)
+        return StepRecord(t_s, est, ref, V, decision, out, truth)
+
+    def after_send(self, rec: StepRecord) -> None:
+        """What follows the actuator command of a decided step, off the sensor -> actuator window:
+        the ``after_send`` work (the GCS exchange), then the flight log (/estimate, /reference,
+        /control, /truth) and the history."""
+        for work in self._after_send:
+            work.after_send(rec)
+        if self.log is not None:
+            self._log_step(rec)
+        if self.history is not None:
+            self.history.append(rec)
+
+    def event(self, t_s: float, text: str, severity: int = SEVERITY_INFO) -> None:
+        """Record an event: flight log /event, the event list, and the announcer (STATUSTEXT)."""
+        self.events.append((t_s, text, severity))
+        if self.log is not None:
+            self.log.write("/event", self._t_ns(t_s), {"text": text, "severity": int(severity)})
+        if self.announce is not None:
+            self.announce(text, severity)
+
+    @property
+    def certified_fraction(self) -> float:
+        """Fraction of steps with V <= c (NaN without a certificate)."""
+        return self.certified_steps / self.steps if self.P is not None and self.steps else math.nan
+
+    # --- logging -----------------------------------------------------------------------------
+    def _t_ns(self, t_s: float | None) -> int:
+        """Log time [ns]: the sensor clock (simulated time in SITL), shifted to start at 0."""
+        if t_s is None:
+            t_s = self._last_t
+        if self._t_ns0 is None:
+            self._t_ns0 = t_s
+        self._last_t = t_s
+        return max(0, round((t_s - self._t_ns0) * 1e9))
+
+    def _log_step(self, r: StepRecord) -> None:
+        # plain lists: the JSON encoder's fast path (no per-array default hook)
+        t = self._t_ns(r.t_s)
+        e, c, d = r.estimate, r.control, r.decision
+        level = self.monitor.level
+        self.log.write("/estimate", t, {"state": e.state.tolist(), "cov_diag": e.cov_diag.tolist(),
+                                        "healthy": e.healthy, "age_s": e.age_s})
+        self.log.write("/reference", t, {"state": r.reference.state.tolist()})
+        self.log.write("/control", t, {"u_pd_N": c.u_pd_N.tolist(), "u_nn_N": c.u_nn_N.tolist(),
+                                       "thrust_N": c.thrust_N.tolist(), "motor_cmd": c.motor_cmd.tolist(),
+                                       "V": r.V, "level": level, "V_over_c": r.V / level, "mode": d.mode})
+        if r.truth is not None:
+            self.log.write("/truth", t, {"state": r.truth.tolist()})
