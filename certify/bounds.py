@@ -18,11 +18,12 @@ import numpy as np
 from rossgc_mav.core.model import QuadModel
 
 from .interval import Interval, IntervalOps, NumpyOps
+from rossgc_mav.core.vehicle import N_INPUT, N_STATE
 
 __all__ = ["Channel", "SectorBounds", "channel_sigmas", "channel_vectors", "box_from_groups", "evaluate_jacobian", "jacobian_entries",
            "sampled_bounds", "sound_bounds"]
 
-N, NU = 12, 4
+N, NU = N_STATE, N_INPUT
 ROUNDING = 1e-9  # relative outward widening of interval results (covers float rounding)
 
 

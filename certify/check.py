@@ -10,11 +10,11 @@ import numpy as np
 
 from rossgc_mav.artifacts.certificate import Certificate
 from rossgc_mav.core.model import QuadModel
-from rossgc_mav.core.vehicle import Vehicle
+from rossgc_mav.core.vehicle import N_INPUT, N_STATE, Vehicle
 
 __all__ = ["CheckReport", "check_certificate", "eq9_matrix", "linear_counterexample"]
 
-N, NU = 12, 4
+N, NU = N_STATE, N_INPUT
 # eq. (9) must hold with max eig < -EIG_MARGIN ||H||: symmetric eigenvalue error is about
 # dim * 2.2e-16 * ||H|| (< 3e-14 ||H|| here), so this leaves a factor of > 30 for rounding.
 EIG_MARGIN = 1e-12

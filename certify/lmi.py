@@ -21,10 +21,11 @@ from rossgc_mav.core.model import QuadModel
 
 from .bounds import SectorBounds
 from .variants import NN_QCS, NnQc, get_nn_qc, get_sector_qc
+from rossgc_mav.core.vehicle import N_INPUT, N_STATE
 
 __all__ = ["LmiProblem", "LmiResult", "assemble", "assembled_matrix", "solve_lmi", "solve_lmi_shaped"]
 
-N, NU = 12, 4
+N, NU = N_STATE, N_INPUT
 WIDTH_TOL = 1e-12
 
 

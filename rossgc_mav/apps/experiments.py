@@ -20,7 +20,7 @@ import numpy as np
 
 from rossgc_mav.artifacts.certificate import Certificate
 from rossgc_mav.core.trajectory import TABLE6_TIMES_S, TABLE6_WAYPOINTS_M, Trajectory, min_snap
-from rossgc_mav.core.vehicle import N_STATE
+from rossgc_mav.core.vehicle import N_INPUT, N_STATE
 from sim.env import HoverTask, reward
 
 __all__ = ["STEP_TARGET_M", "STEP_SIZE_M", "SETTLING_BAND", "s_trajectory", "position_error_m", "rms",
@@ -174,13 +174,13 @@ def simulate_model(task: HoverTask, controller: Callable[[np.ndarray], np.ndarra
     rng = np.random.default_rng(seed)
     n = int(round(duration_s / task.dt_s))
     state = np.zeros(N_STATE)
-    out = {k: np.empty((n, d)) for k, d in (("state", 12), ("ref", 3), ("target", 12), ("u0", 4), ("unn", 4))}
+    out = {k: np.empty((n, d)) for k, d in (("state", N_STATE), ("ref", 3), ("target", N_STATE), ("u0", N_INPUT), ("unn", N_INPUT))}
     t = np.arange(1, n + 1) * task.dt_s
     for k in range(n):
         target = np.zeros(N_STATE)
         target[0:3] = target_fn(k * task.dt_s)
         s = state - target
-        u_nn = np.zeros(4) if controller is None else np.asarray(controller(s), dtype=float)
+        u_nn = np.zeros(N_INPUT) if controller is None else np.asarray(controller(s), dtype=float)
         alpha = task.sample_alpha(rng, 1)[0]
         out["u0"][k] = task.model.nominal_thrusts(s, task.K)
         out["unn"][k] = u_nn

@@ -29,6 +29,7 @@ import numpy as np
 
 from rossgc_mav.core.frames import wrap_pi
 from rossgc_mav.core.trajectory import Trajectory, min_snap
+from rossgc_mav.core.vehicle import N_STATE
 
 __all__ = [
     "Arm", "Disarm", "Takeoff", "Land", "Hold", "ReturnToLaunch", "SetMode", "Setpoint", "Goto",
@@ -249,8 +250,8 @@ class Commander:
             ``inputs.state`` is not of shape (12,).
         """
         s = np.asarray(inputs.state, dtype=float)
-        if s.shape != (12,):
-            raise ValueError(f"CommanderInputs.state must have shape (12,), found {s.shape}")
+        if s.shape != (N_STATE,):
+            raise ValueError(f"CommanderInputs.state must have shape ({N_STATE},), found {s.shape}")
         dt = 0.0 if self._last_t is None else max(t_s - self._last_t, 0.0)
         self._last_t = t_s
         if self._home is None:
@@ -393,7 +394,7 @@ class Commander:
     def _step(self, t, dt, s, events) -> np.ndarray:
         if not self._armed:
             return s.copy()
-        ref = np.zeros(12)
+        ref = np.zeros(N_STATE)
         on_ground = self._on_ground(s)
         if not self._took_off and self._mode == "HOLD" and t - self._armed_at > self.config.auto_disarm_s:
             self._disarm(s, events, "auto-disarmed: no takeoff")

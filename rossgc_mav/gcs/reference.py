@@ -18,6 +18,7 @@ from rossgc_mav.flight.commander import Commander, CommanderConfig, CommanderInp
 from rossgc_mav.gcs.face import GcsFace
 from rossgc_mav.gcs.telemetry import Telemetry
 from rossgc_mav.flight.messages import Estimate, ReferenceSample, StepRecord
+from rossgc_mav.core.vehicle import N_STATE
 
 __all__ = ["CommandedReference"]
 
@@ -90,4 +91,4 @@ class CommandedReference:
 
 def _finite_state(est: Estimate) -> np.ndarray:
     """The estimate's (12,) state, zeros while it is not finite (before the filter converged)."""
-    return est.state if np.all(np.isfinite(est.state)) else np.zeros(12)
+    return est.state if np.all(np.isfinite(est.state)) else np.zeros(N_STATE)

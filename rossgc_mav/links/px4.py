@@ -31,6 +31,7 @@ from rossgc_mav.core.frames import FLIP, dcm_from_quat, euler_from_quat
 from rossgc_mav.core.geodetic import GeoOrigin
 from rossgc_mav.links.plausibility import ALT_RANGE_M, MAX_ACCEL_M_S2, MAX_GYRO_RAD_S, MAX_MAG_GAUSS, MAX_RANGE_M, MAX_SPEED_M_S
 from rossgc_mav.links.polling import wait_readable
+from rossgc_mav.core.vehicle import N_STATE
 
 __all__ = ["Decoder", "Px4Link", "Received", "MAV_MODE_FLAG_SAFETY_ARMED", "MAV_MODE_FLAG_HIL_ENABLED"]
 
@@ -194,7 +195,7 @@ class Decoder:
         if why:
             return self._drop(f"{kind}: time {why}")
         values = np.concatenate([pos, FLIP * euler_from_quat(q), vel, rates])
-        return Received("state", StateMeasurement(t_s=t, index=np.arange(12), values=values, std=_STATE_STD), m)
+        return Received("state", StateMeasurement(t_s=t, index=np.arange(N_STATE), values=values, std=_STATE_STD), m)
 
     def _hil_state_quaternion(self, m) -> Received:
         pos = self._geodetic(m.lat, m.lon, m.alt)

@@ -179,7 +179,7 @@ def _ins_output(p, v, q, gyro, bg, acc, lead, P, gyro_var):
     """(state (12,), variances (12,)) of InsEkf in the paper order at lead [s] after the filter
     time: the nominal state extrapolated with the last acceleration and body rate (the filter is
     not propagated), attitude variances mapped from the world rotation error to ZYX Euler."""
-    state, cov = np.empty(12), np.empty(12)
+    state, cov = np.empty(N_STATE), np.empty(N_STATE)
     lead = max(lead, 0.0)
     for i in range(3):
         state[i] = p[i] + v[i] * lead + 0.5 * acc[i] * lead * lead

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rossgc_mav.flight import commander as cmd
+from rossgc_mav.core.vehicle import N_STATE
 
 __all__ = ["Phase", "Action", "FailsafeConfig", "FailsafeInputs", "FailsafeEvent", "FailsafeDecision", "Failsafe",
            "failsafe_reference", "GCS_LOSS_ACTIONS"]
@@ -287,7 +288,7 @@ def failsafe_reference(decision: FailsafeDecision, hold_state: np.ndarray, groun
     descent z falls from there at the decision's rate [m/s] to ``ground_z_m - land_below_m``.
     Velocities: 0, except -rate in z while descending."""
     h = np.asarray(hold_state, dtype=float)
-    ref = np.zeros(12)
+    ref = np.zeros(N_STATE)
     ref[0:3], ref[5] = h[0:3], h[5]
     if decision.action == Action.LAND and decision.descend_since_s is not None:
         floor = ground_z_m - land_below_m
