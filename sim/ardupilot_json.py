@@ -18,6 +18,9 @@ via rossgc_mav/frames.py: ``timestamp`` [s] simulated time, ``imu.gyro`` [rad/s,
 ``velocity`` [m/s, NED], ``quaternion`` [w, x, y, z] body FRD -> NED and ``attitude`` [roll,
 pitch, yaw rad] (older ArduPilot builds read only the latter). Malformed packets are counted and
 dropped. No sensor noise by default: ArduPilot's SITL adds its own (SIM_ACC_RND, SIM_GYR_RND ...).
+The ground is compliant by default (sim/contact.py): touch-down and the ground's reaction reach
+``imu.accel_body`` as the plant's velocity change, which ArduPilot's EKF needs to keep its
+altitude through a landing; ``contact=None`` is the rigid ground of the ideal plant.
 """
 from __future__ import annotations
 
@@ -36,9 +39,12 @@ from rossgc_mav.core import frames
 from rossgc_mav.links.ardupilot_wire import DEFAULT_PORT, PWM_FULL_US, PWM_OFF_US, encode_reply, unpack_servo
 from rossgc_mav.core.vehicle import Vehicle
 
+from .contact import GroundContact
 from .plant import AlphaSpec, Plant, TruthState
+from .profile import sim_streams
 from .sensors import SensorModel, SensorNoise
 from .threaded import ThreadedSim
+from .wind import Wind, WindSpec
 
 __all__ = ["ArduPilotJsonSim", "JsonSimStats"]
 
@@ -69,6 +75,8 @@ class ArduPilotJsonSim(ThreadedSim):
     Use ``run(duration_s)`` (blocking), ``pump(timeout_s)`` (handle what is queued), or
     ``start_thread()`` / ``stop()``; read ``truth``, ``truth_log()`` and ``stats()`` from any
     thread; ``error`` holds what ended a crashed thread. Drive it from one thread at a time.
+    ``contact`` and ``wind`` are the plant's ground and air (sim/contact.py, sim/wind.py; the
+    wind drawn from its own stream of ``seed``).
     """
 
     THREAD_NAME = "ardupilot-json"
@@ -77,13 +85,15 @@ class ArduPilotJsonSim(ThreadedSim):
                  seed: int | None = None, alpha: AlphaSpec = AlphaSpec(), alpha_model: str | None = None,
                  min_physics_rate_hz: float = 1000.0, motor_lag: bool = True, ground_z_m: float | None = 0.0,
                  initial_state=None, initial_thrusts_N=None, noise: SensorNoise = SensorNoise.none(),
-                 history_s: float = 120.0, log_rate_hz: float = 250.0):
-        plant_rng, sensor_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+                 history_s: float = 120.0, log_rate_hz: float = 250.0,
+                 contact: GroundContact | None = GroundContact(), wind: WindSpec | None = None):
+        rng = sim_streams(seed)
         self._plant_kw = dict(alpha=alpha, alpha_model=alpha_model, motor_lag=motor_lag, ground_z_m=ground_z_m,
-                              initial_state=initial_state, initial_thrusts_N=initial_thrusts_N, rng=plant_rng)
+                              initial_state=initial_state, initial_thrusts_N=initial_thrusts_N, rng=rng["plant"],
+                              contact=contact, wind=Wind(wind, rng["wind"]) if wind else None)
         self.vehicle = vehicle
         self.min_physics_rate_hz = min_physics_rate_hz
-        self.sensors = SensorModel(vehicle.gravity_m_s2, noise=noise, rng=sensor_rng)
+        self.sensors = SensorModel(vehicle.gravity_m_s2, noise=noise, rng=rng["sensors"])
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(addr)
         self.sock.setblocking(False)

@@ -1,6 +1,6 @@
 """Benchmark: lockstep speed of the built-in SITL against a trivial pymavlink autopilot loop.
 
-    python -m sim.bench_lockstep [--steps 2500] [--physics-rate 1000]
+    python -m sim.bench_lockstep [--steps 2500] [--physics-rate 1000] [--profile ideal|realistic]
 
 The simulator runs in a thread (as ``rossgc fly`` runs it), the autopilot in the main thread
 answers every HIL_SENSOR with a hover HIL_ACTUATOR_CONTROLS. Prints sensor periods (lockstep
@@ -19,6 +19,7 @@ from rossgc_mav.core.paths import DEFAULT_VEHICLE
 from rossgc_mav.core.vehicle import load_vehicle
 
 from .plant import AlphaSpec
+from .profile import PROFILES
 from .px4_sim import Px4Sim
 
 
@@ -26,10 +27,12 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=2500)
     p.add_argument("--physics-rate", type=float, default=1000.0)
+    p.add_argument("--profile", choices=sorted(PROFILES), default="ideal", help="sim/profile.py (default: ideal)")
     args = p.parse_args()
     v = load_vehicle(DEFAULT_VEHICLE)
     sim = Px4Sim.for_vehicle(v, ("127.0.0.1", 0), physics_rate_hz=args.physics_rate, alpha=AlphaSpec("random"), seed=0,
-                             initial_state=[0, 0, 10.0] + [0] * 9, initial_thrusts_N=[v.hover_thrust_N] * 4)
+                             initial_state=[0, 0, 10.0] + [0] * 9, initial_thrusts_N=[v.hover_thrust_N] * 4,
+                             profile=PROFILES[args.profile])
     sim.start_thread()
     ap = mavutil.mavlink_connection(f"udpout:{sim.address[0]}:{sim.address[1]}", source_system=1)
     controls = [float(command_from_thrust(v, v.hover_thrust_N))] * 4 + [0.0] * 12
@@ -50,7 +53,8 @@ def main() -> None:
     print(f"{steps} lockstep steps in {wall:.2f} s wall: {steps / wall:.0f} steps/s "
           f"({steps / wall * sim.steps_per_sensor:.0f} physics steps/s at {args.physics_rate:.0f} Hz), "
           f"real-time factor {steps * sim.sensor_period_s / wall:.2f}; process CPU {cpu / steps * 1e3:.2f} ms/step "
-          f"(simulator + autopilot, so <= {steps / cpu:.0f} steps/s on an idle core); z = {sim.truth.state[2]:.4f} m")
+          f"(simulator + autopilot, so <= {steps / cpu:.0f} steps/s on an idle core); z = {sim.truth.state[2]:.4f} m, "
+          f"profile {args.profile}")
 
 
 if __name__ == "__main__":

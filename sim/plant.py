@@ -9,9 +9,18 @@ channel (vehicle.motors[i].output); thrusts [N] are in the vehicle file's motor 
 Integration (one physics step of dt = 1 / rate_hz):
   1. alpha for the step: drawn uniformly in [alpha.lower, alpha.upper] (random), fixed, or zero;
   2. motor thrusts relax towards their targets, exact first-order lag T += (T* - T)(1 - e^(-dt/tau));
-  3. classic RK4 of QuadModel.f(s, T, alpha) with T and alpha held over the step;
-  4. ground contact: below the ground plane the body is put on it, level (yaw kept), at rest.
-     A landed body stays put until the model's vertical acceleration is positive (take-off).
+  3. classic RK4 of QuadModel.f(s, T, alpha) with T, alpha and the wind held over the step; the
+     wind (sim/wind.py, world NWU, held over each advance call) enters through the linear drag,
+     which acts on the air-relative velocity: + D / m * wind;
+  4. ground contact, one of
+     rigid (default, the ideal plant): below the ground plane the body is put on it, level (yaw
+       kept), at rest; a landed body stays put until the model's vertical acceleration is
+       positive (take-off). The stop is not a force: truth.accel_m_s2 is the model's (free-flight)
+       acceleration at the end of the step, zero while landed;
+     compliant (GroundContact, sim/contact.py): spring-damper feet with friction add their force
+       and torque in every RK4 stage, so the body can rock and tip; truth.accel_m_s2 is the mean
+       acceleration over the last advance call, (v_end - v_start) / its duration: the velocity
+       change an IMU integrates, touch-down deceleration and ground reaction included.
 """
 from __future__ import annotations
 
@@ -24,6 +33,9 @@ from numba import njit
 from rossgc_mav.core.actuators import thrust_from_command
 from rossgc_mav.core.model import QuadModel, eq10
 from rossgc_mav.core.vehicle import N_INPUT, N_STATE, Vehicle
+
+from .contact import GroundContact, contact_force
+from .wind import Wind
 
 __all__ = ["AlphaSpec", "Plant", "TruthLog", "TruthState", "MIN_PHYSICS_RATE_HZ"]
 
@@ -67,7 +79,7 @@ class TruthState:
     state: np.ndarray  # (12,) x y z [m] phi theta psi [rad] vx vy vz [m/s, world] p q r [rad/s, body]
     thrusts_N: np.ndarray  # (4,) actual rotor thrusts, vehicle motor order
     alpha: np.ndarray  # (4,) variation used in the last physics step
-    accel_m_s2: np.ndarray  # (3,) linear acceleration, world NWU (zero while landed)
+    accel_m_s2: np.ndarray  # (3,) linear acceleration [m/s^2], world NWU (module docstring, step 4)
     landed: bool
 
 
@@ -87,10 +99,30 @@ class TruthLog:
                    thrusts_N=np.array([r.thrusts_N for r in rows]), alpha=np.array([r.alpha for r in rows]))
 
 
+@njit(cache=True, inline="always")
+def _derivative(s, w, par, wind, ground_z, feet, cpar, out):
+    """out = s_dot: eq. (10) for body wrench w, plus the drag of the wind (3,) [m/s, world NWU]
+    and the contact of the feet (n, 3) [m, body FLU] with the ground plane z = ground_z
+    (sim/contact.py). wind None: still air; feet (and cpar) None: no compliant ground (the rigid
+    one is _integrate's). None is a compile-time branch: the ideal plant compiles to bare eq. (10).
+    Returns the contact's normal force [N]."""
+    eq10(s, w, par, out)
+    if wind is not None:
+        m = par[0]
+        out[6] += par[5] / m * wind[0]
+        out[7] += par[6] / m * wind[1]
+        out[8] += par[7] / m * wind[2]
+    if feet is not None and s[2] - ground_z <= cpar[4]:  # a foot may reach the ground: no call when not
+        return contact_force(s, par, ground_z, feet, cpar, out)
+    return 0.0
+
+
 @njit(cache=True)
-def _integrate(s, thrust, target, lag_keep, alphas, thrust_deviation, M, hover_w, par, h, ground_z, landed):
+def _integrate(s, thrust, target, lag_keep, alphas, thrust_deviation, M, hover_w, par, h, ground_z, landed,
+               wind, feet, cpar):
     """alphas.shape[0] physics steps (module docstring, steps 2-4) on s (12,) and thrust (4,) in
-    place; ground_z = NaN: no ground. Returns whether the body is landed after the last step."""
+    place; ground_z = NaN: no ground; wind, feet, cpar as in _derivative (feet None: rigid ground).
+    Returns whether the body is landed (rigid) or touches the ground (compliant) after the last step."""
     w, k1, k2, k3, k4, tmp = np.empty(4), np.empty(12), np.empty(12), np.empty(12), np.empty(12), np.empty(12)
     for i in range(alphas.shape[0]):
         for j in range(4):
@@ -98,28 +130,30 @@ def _integrate(s, thrust, target, lag_keep, alphas, thrust_deviation, M, hover_w
         for r in range(4):  # QuadModel.effective_wrench of M thrust
             mu = M[r, 0] * thrust[0] + M[r, 1] * thrust[1] + M[r, 2] * thrust[2] + M[r, 3] * thrust[3]
             w[r] = hover_w[r] + (1.0 + alphas[i, r]) * (mu - hover_w[r]) if thrust_deviation else (1.0 + alphas[i, r]) * mu
-        eq10(s, w, par, k1)
-        if landed:
+        _derivative(s, w, par, wind, ground_z, feet, cpar, k1)
+        if feet is None and landed:
             if k1[8] <= 0.0:  # thrust does not lift the weight: stay put
                 continue
             landed = False
         for j in range(12):
             tmp[j] = s[j] + 0.5 * h * k1[j]
-        eq10(tmp, w, par, k2)
+        _derivative(tmp, w, par, wind, ground_z, feet, cpar, k2)
         for j in range(12):
             tmp[j] = s[j] + 0.5 * h * k2[j]
-        eq10(tmp, w, par, k3)
+        _derivative(tmp, w, par, wind, ground_z, feet, cpar, k3)
         for j in range(12):
             tmp[j] = s[j] + h * k3[j]
-        eq10(tmp, w, par, k4)
+        _derivative(tmp, w, par, wind, ground_z, feet, cpar, k4)
         for j in range(12):
             s[j] += (h / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-        if s[2] < ground_z:  # False for NaN
+        if feet is None and s[2] < ground_z:  # False for NaN
             landed = True
             for j in range(12):  # on the ground plane, level, at rest, x y and yaw kept
                 if j != 0 and j != 1 and j != 5:
                     s[j] = 0.0
             s[2] = ground_z
+    if feet is not None:
+        landed = contact_force(s, par, ground_z, feet, cpar, tmp) > 0.0
     return landed
 
 
@@ -134,7 +168,8 @@ class Plant:
 
     def __init__(self, vehicle: Vehicle, *, rate_hz: float = 1000.0, alpha: AlphaSpec = AlphaSpec(),
                  alpha_model: str | None = None, motor_lag: bool = True, ground_z_m: float | None = 0.0,
-                 initial_state=None, initial_thrusts_N=None, rng: np.random.Generator | None = None):
+                 initial_state=None, initial_thrusts_N=None, rng: np.random.Generator | None = None,
+                 wind: Wind | None = None, contact: GroundContact | None = None):
         if not rate_hz >= MIN_PHYSICS_RATE_HZ:
             raise ValueError(f"physics rate {rate_hz} Hz is below the minimum {MIN_PHYSICS_RATE_HZ} Hz")
         if alpha_model not in (None, "thrust_deviation", "total"):
@@ -150,12 +185,18 @@ class Plant:
         tau = vehicle.motor_time_constant_s
         self._lag_keep = math.exp(-self.dt_s / tau) if (motor_lag and tau > 0) else 0.0
         self.ground_z_m = ground_z_m
+        self.wind = wind
+        self._wind_now = np.zeros(3) if wind is not None else None  # [m/s, world NWU] held over the last advance
+        self.contact = contact if ground_z_m is not None else None  # no ground: nothing to touch
+        self._feet = self.contact.feet_body_flu_m(vehicle) if self.contact else None
+        self._cpar = self.contact.kernel_params(vehicle) if self.contact else None
         self._rng = rng if rng is not None else np.random.default_rng()
         self._outputs = np.array([m.output for m in vehicle.motors])
         s = np.zeros(N_STATE) if initial_state is None else np.array(initial_state, dtype=float)
         if s.shape != (N_STATE,) or not np.all(np.isfinite(s)):
             raise ValueError(f"initial state must be {N_STATE} finite numbers (x y z phi theta psi vx vy vz p q r)")
-        if ground_z_m is not None and s[2] < ground_z_m:
+        sink = self._cpar[4] if self.contact else 0.0  # a compliant ground may hold a body sunk into it
+        if ground_z_m is not None and s[2] < ground_z_m - sink:
             raise ValueError(f"initial z = {s[2]} m is below the ground plane z = {ground_z_m} m")
         self._s = s
         self._thrust = np.zeros(N_INPUT) if initial_thrusts_N is None else np.array(initial_thrusts_N, float)
@@ -165,8 +206,9 @@ class Plant:
         self._steps = 0
         self._landed = ground_z_m is not None and s[2] <= ground_z_m
         self._accel: np.ndarray | None = None
-        self.advance(0)  # load the compiled kernel now, not in the first (timed) physics period
-        if self._landed:
+        self.advance(0)  # load the compiled kernels now, not in the first (timed) physics period
+        self._model_accel()
+        if self._landed and self.contact is None:
             self._settle_on_ground()
 
     # --- inputs -------------------------------------------------------------------------------
@@ -214,21 +256,37 @@ class Plant:
             self._alpha = alphas[-1]
         else:
             alphas = np.tile(self._alpha, (n_steps, 1))
+        if self.wind is not None and n_steps:
+            self._wind_now = self.wind.advance(n_steps * self.dt_s)
         m = self.model
-        ground = math.nan if self.ground_z_m is None else float(self.ground_z_m)
+        v0 = self._s[6:9].copy() if self.contact is not None else None
         self._landed = _integrate(self._s, self._thrust, self._target, self._lag_keep, alphas,
                                   self.alpha_model == "thrust_deviation", m.M, m.hover_wrench, m.params, self.dt_s,
-                                  ground, self._landed)
-        self._accel = np.zeros(3) if self._landed else None  # else derived lazily in truth()
+                                  self._ground(), self._landed, self._wind_now, self._feet, self._cpar)
+        if self.contact is not None:  # the velocity change over the call; none yet: derived in truth()
+            self._accel = (self._s[6:9] - v0) / (n_steps * self.dt_s) if n_steps else None
+        else:
+            self._accel = np.zeros(3) if self._landed else None  # else derived lazily in truth()
         self._steps += n_steps
 
     def truth(self) -> TruthState:
         if self._accel is None:
-            self._accel = self.model.f_wrench(self._s, self._wrench())[6:9]
+            self._accel = self._model_accel()
         return TruthState(time_s=self.time_s, state=_frozen(self._s), thrusts_N=_frozen(self._thrust),
                           alpha=_frozen(self._alpha), accel_m_s2=_frozen(self._accel), landed=self._landed)
 
     # --- internals ----------------------------------------------------------------------------
+    def _model_accel(self) -> np.ndarray:
+        """(3,) the model's linear acceleration [m/s^2, world NWU] now: wind and contact included."""
+        sdot = np.empty(N_STATE)
+        _derivative(self._s, self._wrench(), self.model.params, self._wind_now, self._ground(), self._feet,
+                    self._cpar, sdot)
+        return sdot[6:9]
+
+    def _ground(self) -> float:
+        """The ground plane's z [m] for the kernels; NaN: no ground."""
+        return math.nan if self.ground_z_m is None else float(self.ground_z_m)
+
     def _wrench(self) -> np.ndarray:
         """Wrench on the body: QuadModel.f's own M u and alpha model, for the actual thrusts."""
         return self.model.effective_wrench(self._thrust @ self.model.M.T, self._alpha, self.alpha_model)

@@ -21,6 +21,14 @@ Modes:
             arrival.
 GPS and ground truth for time t go out before HIL_SENSOR for t, so a lockstep peer has them when
 it steps. All time_usec are simulated time. Malformed datagrams are counted and dropped.
+
+Delays (sim/profile.py; both zero by default): with ``actuation_delay_s`` a command answering the
+sensors of time t starts acting at t + the delay, rounded to sensor periods (jMAVSim: two control
+periods), the latest actuator message of each period entering the queue (one without the armed
+flag as a zero command); a heartbeat without the armed flag or the session's end stops the motors
+at once and drops what is queued. With
+``gps_delay_s`` each HIL_GPS describes the state that long before its time_usec, which is its
+send time (as jMAVSim stamps it).
 """
 from __future__ import annotations
 
@@ -35,13 +43,18 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from rossgc_mav.core import geomag
+from rossgc_mav.core.actuators import N_CHANNELS
 from rossgc_mav.core.geodetic import PX4_SITL_ORIGIN, GeoOrigin
 from rossgc_mav.links.polling import wait_readable
 from rossgc_mav.core.vehicle import Vehicle
 
 from .plant import AlphaSpec, Plant, TruthLog, TruthState
+from .profile import IDEAL, SimProfile, sim_streams
+from .sensor_errors import SensorDrift, rotate_declination
 from .sensors import SensorModel, SensorNoise
 from .threaded import ThreadedSim
+from .wind import Wind
 
 __all__ = ["Px4Sim", "SimStats", "Transport", "TruthLog", "SIM_COMPONENT_ID"]
 
@@ -53,6 +66,7 @@ HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP = 1
 RESEND_S = 0.5
 _MAX_DATAGRAMS_PER_PUMP = 256
 _STREAMS = {mavlink2.MAVLINK_MSG_ID_HIL_GPS: "gps", mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION: "state"}
+_MOTORS_OFF = [0.0] * N_CHANNELS  # the controls of a disarmed actuator message
 
 
 @dataclass(frozen=True)
@@ -246,17 +260,30 @@ class Px4Sim(ThreadedSim):
     spin_s : float
         > 0 busy-polls this long [s] (rossgc_mav/links/polling.py): only when the autopilot is
         another process.
+    actuation_delay_s, gps_delay_s : float
+        Simulated time [s] between the state a command answers and its first period acting, and
+        the age of the state a GPS fix describes (module docstring); rounded to sensor periods.
     """
 
     THREAD_NAME = "px4-sim"
 
     def __init__(self, plant: Plant, sensors: SensorModel, transport: Transport = Transport(), *,
                  lockstep: bool = True, sensor_rate_hz: float = 250.0, gps_rate_hz: float = 10.0,
-                 heartbeat_timeout_s: float = 3.0, history_s: float = 600.0, spin_s: float = 0.0):
+                 heartbeat_timeout_s: float = 3.0, history_s: float = 600.0, spin_s: float = 0.0,
+                 actuation_delay_s: float = 0.0, gps_delay_s: float = 0.0):
         self.plant = plant
         self.sensors = sensors
         self.steps_per_sensor = max(1, round(1.0 / plant.dt_s / sensor_rate_hz))
         self.sensor_period_s = self.steps_per_sensor * self.plant.dt_s
+        for name, v in (("actuation_delay_s", actuation_delay_s), ("gps_delay_s", gps_delay_s)):
+            if not (np.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{name} must be a finite number >= 0 s, found {v!r}")
+        self.actuation_delay_periods = round(actuation_delay_s / self.sensor_period_s)
+        self.gps_delay_periods = round(gps_delay_s / self.sensor_period_s)
+        # HIL_ACTUATOR_CONTROLS.controls waiting to act, oldest first (None: no new command that
+        # period), and the latest command of the period under way
+        self._commands: collections.deque[list | None] = collections.deque([None] * self.actuation_delay_periods)
+        self._latest: list | None = None
         self.lockstep = lockstep
         # lockstep: busy-poll this long for the reply (rossgc_mav/polling.py); real time: poll
         # through the last spin_s before each period is due
@@ -286,14 +313,15 @@ class Px4Sim(ThreadedSim):
         self._truth = self.plant.truth()
         # truth at every sensor period, the last history_s simulated seconds
         self._log: collections.deque[TruthState] = collections.deque(
-            [self._truth], maxlen=max(1, round(history_s / self.sensor_period_s)) + 1)
+            [self._truth], maxlen=max(1, round(history_s / self.sensor_period_s), self.gps_delay_periods) + 1)
 
     @classmethod
     def for_vehicle(cls, vehicle: Vehicle, addr: tuple[str, int] = ("127.0.0.1", 14560), *, transport: str = "udp",
                     seed: int | None = None, physics_rate_hz: float = 1000.0, alpha: AlphaSpec = AlphaSpec(),
                     alpha_model: str | None = None, motor_lag: bool = True, ground_z_m: float | None = 0.0,
                     initial_state=None, initial_thrusts_N=None, noise: SensorNoise = SensorNoise(),
-                    home: GeoOrigin = PX4_SITL_ORIGIN, earth_field_ned_gauss=None, **options) -> "Px4Sim":
+                    home: GeoOrigin = PX4_SITL_ORIGIN, earth_field_ned_gauss=None, profile: SimProfile = IDEAL,
+                    **options) -> "Px4Sim":
         """Build the plant, the sensors and the transport of one vehicle.
 
         Parameters
@@ -305,13 +333,17 @@ class Px4Sim(ThreadedSim):
         transport : {"udp", "tcp"}
             See :class:`Transport`.
         seed : int, optional
-            Seeds the plant's alpha draws and the sensor noise (two independent streams).
+            Seeds the plant's alpha draws, the sensor noise and each of the profile's random
+            effects (independent streams: sim.profile.sim_streams).
         physics_rate_hz, alpha, alpha_model, motor_lag, ground_z_m, initial_state, initial_thrusts_N
             :class:`~sim.plant.Plant` options (rate [Hz], ground height [m] or None for no
             ground, state (12,) in paper frame, motor thrusts (4,) [N]).
         noise, home, earth_field_ned_gauss
             :class:`~sim.sensors.SensorModel` options; field (3,) NED [gauss], None: the World
-            Magnetic Model at ``home`` (rossgc_mav/core/geomag.py).
+            Magnetic Model at ``home`` (rossgc_mav/core/geomag.py); the profile's declination
+            offset turns either.
+        profile : SimProfile
+            The imperfections (sim/profile.py): ``IDEAL`` (default) or ``REALISTIC``, or a variant.
         **options
             The simulator's own keyword options (``lockstep``, ``sensor_rate_hz``, ...).
 
@@ -320,13 +352,19 @@ class Px4Sim(ThreadedSim):
         Px4Sim
             Bound and ready to ``run`` or ``start_thread``.
         """
-        plant_rng, sensor_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+        rng = sim_streams(seed)
         plant = Plant(vehicle, rate_hz=physics_rate_hz, alpha=alpha, alpha_model=alpha_model, motor_lag=motor_lag,
                       ground_z_m=ground_z_m, initial_state=initial_state, initial_thrusts_N=initial_thrusts_N,
-                      rng=plant_rng)
-        sensors = SensorModel(vehicle.gravity_m_s2, noise=noise, home=home, rng=sensor_rng,
-                              earth_field_ned_gauss=earth_field_ned_gauss)
-        return cls(plant, sensors, Transport(addr, transport), **options)
+                      rng=rng["plant"], wind=Wind(profile.wind, rng["wind"]) if profile.wind else None,
+                      contact=profile.ground_contact)
+        field = geomag.earth_field_ned_gauss(home) if earth_field_ned_gauss is None else earth_field_ned_gauss
+        offset = profile.magnetic_offset_rad(rng["magnetic"])
+        sensors = SensorModel(vehicle.gravity_m_s2, noise=noise, home=home, rng=rng["sensors"],
+                              earth_field_ned_gauss=rotate_declination(field, offset) if offset else field,
+                              drift=SensorDrift(profile.sensor_errors, rng["sensor_drift"])
+                              if profile.sensor_errors else None)
+        return cls(plant, sensors, Transport(addr, transport), actuation_delay_s=profile.actuation_delay_s(vehicle),
+                   gps_delay_s=profile.gps_delay_s, **options)
 
     # --- public API ---------------------------------------------------------------------------
     @property
@@ -413,6 +451,11 @@ class Px4Sim(ThreadedSim):
         return wall0 + (self.plant.time_s + self.sensor_period_s - sim0)
 
     def _advance(self) -> None:
+        self._commands.append(self._latest)
+        self._latest = None
+        due = self._commands.popleft()
+        if due is not None:
+            self.plant.set_controls(due)
         self.plant.advance(self.steps_per_sensor)
         truth = self.plant.truth()
         with self._lock:
@@ -464,6 +507,8 @@ class Px4Sim(ThreadedSim):
         return True
 
     def _send_gps(self, t_us: int, truth: TruthState) -> None:
+        if self.gps_delay_periods:  # the state gps_delay_s ago (or the oldest kept), stamped now
+            truth = self._log[-1 - min(self.gps_delay_periods, len(self._log) - 1)]
         g = self.sensors.gps(truth)
         self._mav.send(self._mav.hil_gps_encode(t_us, g.fix_type, g.lat_degE7, g.lon_degE7, g.alt_mm, g.eph_cm,
                                                 g.epv_cm, g.vel_cm_s, *g.vel_ned_cm_s, g.cog_cdeg,
@@ -524,11 +569,8 @@ class Px4Sim(ThreadedSim):
                 self._c["heartbeats"] += 1
         elif kind == "HIL_ACTUATOR_CONTROLS":
             self._peer_lockstep = bool(m.flags & HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP)
-            if m.mode & MAV_MODE_FLAG_SAFETY_ARMED:
-                self.plant.set_controls(m.controls)
-                self._armed = True
-            else:
-                self._disarm()
+            self._armed = bool(m.mode & MAV_MODE_FLAG_SAFETY_ARMED)
+            self._latest = m.controls if self._armed else _MOTORS_OFF
             if self._pending_us is not None and (m.time_usec == 0 or m.time_usec >= self._pending_us):
                 self._answered = True
             with self._lock:
@@ -537,7 +579,10 @@ class Px4Sim(ThreadedSim):
             self._on_command(m)
 
     def _disarm(self) -> None:
+        """Motors off now, whatever commands were waiting."""
         self._armed = False
+        self._latest = None
+        self._commands = collections.deque([None] * self.actuation_delay_periods)
         self.plant.stop_motors()
 
     def _on_command(self, m) -> None:

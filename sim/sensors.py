@@ -17,6 +17,8 @@ from rossgc_mav.core import geomag
 from rossgc_mav.core.geodetic import PX4_SITL_ORIGIN, GeoOrigin
 
 from .plant import TruthState
+from .random_blocks import NormalBlocks
+from .sensor_errors import SensorDrift
 
 __all__ = ["FIELDS_UPDATED_ALL", "GpsSample", "GroundTruthSample", "ImuSample", "SensorModel", "SensorNoise",
            "pressure_hPa_at"]
@@ -100,10 +102,14 @@ def _int16(x: float) -> int:
 
 
 class SensorModel:
-    """Noisy sensor readings of a TruthState. One seeded generator drives all noise."""
+    """Noisy sensor readings of a TruthState. One seeded generator drives all white noise; the
+    optional drift (slow biases, sim/sensor_errors.py) brings its own. The specific force is
+    truth.accel_m_s2 minus gravity, so it is whatever acceleration the plant reports (its
+    velocity change, contact included, on compliant ground: sim/plant.py)."""
 
     def __init__(self, gravity_m_s2: float, *, noise: SensorNoise = SensorNoise(), home: GeoOrigin = PX4_SITL_ORIGIN,
-                 earth_field_ned_gauss=None, rng: np.random.Generator | None = None):
+                 earth_field_ned_gauss=None, rng: np.random.Generator | None = None,
+                 drift: SensorDrift | None = None):
         self.g = gravity_m_s2
         self.noise = noise
         self.home = home
@@ -112,9 +118,10 @@ class SensorModel:
                                 else np.asarray(earth_field_ned_gauss, dtype=float))
         self._rng = rng if rng is not None else np.random.default_rng()
         n = noise
-        self._imu_sigma = np.array([n.accel_m_s2] * 3 + [n.gyro_rad_s] * 3 + [n.mag_gauss] * 3 + [n.baro_hPa])
-        self._imu_noise = np.zeros((0, 10))  # a block of scaled draws, one row per sample
-        self._imu_row = 0
+        # one row per HIL_SENSOR: accel (3), gyro (3), mag (3), baro (1)
+        self._imu_noise = NormalBlocks(self._rng, 10, np.array([n.accel_m_s2] * 3 + [n.gyro_rad_s] * 3
+                                                               + [n.mag_gauss] * 3 + [n.baro_hPa]))
+        self.drift = drift
 
     def _kinematics(self, truth: TruthState):
         """(q body FRD -> NED, R_ned_from_frd, vel_ned_m_s, rates_frd_rad_s, specific force FRD m/s^2)."""
@@ -130,18 +137,11 @@ class SensorModel:
             return np.zeros(n) if n else 0.0
         return self._rng.normal(0.0, sigma, n)
 
-    def _imu_draw(self) -> np.ndarray:
-        """(10,) noise of one HIL_SENSOR: accel (3), gyro (3), mag (3), baro (1); drawn in blocks
-        (one generator call per 256 samples instead of four per sample)."""
-        if self._imu_row >= len(self._imu_noise):
-            self._imu_noise = self._rng.standard_normal((256, 10)) * self._imu_sigma
-            self._imu_row = 0
-        self._imu_row += 1
-        return self._imu_noise[self._imu_row - 1]
-
     def imu(self, truth: TruthState) -> ImuSample:
         _, R, _, rates, f_frd = self._kinematics(truth)
-        nz = self._imu_draw()
+        nz = self._imu_noise.next()
+        if self.drift is not None:
+            nz = nz + self.drift.at(truth.time_s)
         alt = self.home.alt_m + float(truth.state[2])  # paper z is up
         p = pressure_hPa_at(alt) + float(nz[9])
         return ImuSample(accel_frd_m_s2=f_frd + nz[0:3], gyro_frd_rad_s=rates + nz[3:6],

@@ -3,6 +3,7 @@ an ArduPilot JSON physics backend (``--ardupilot-json 127.0.0.1:9002``, for ``ar
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import time
 
@@ -12,7 +13,9 @@ from rossgc_mav.core.vehicle import VehicleError, load_vehicle
 
 from .ardupilot_json import ArduPilotJsonSim
 from .plant import AlphaSpec
+from .profile import PROFILES, SimProfile
 from .px4_sim import Px4Sim
+from .wind import WindSpec
 
 
 def _addr(text: str) -> tuple[str, int]:
@@ -57,6 +60,35 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "through the last US of each period (default: 2000 in lockstep on 2+ CPUs, else 0)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="simulated seconds to run (default: until Ctrl-C)")
+    unkind = p.add_argument_group("imperfections (sim/profile.py; each override applies to either profile)")
+    unkind.add_argument("--profile", choices=sorted(PROFILES), default="realistic",
+                        help="realistic (default): actuation delay, late GPS, wind, magnetic offset, sensor "
+                             "biases, compliant ground; ideal: none of them")
+    unkind.add_argument("--actuation-delay", type=int, default=None, metavar="N",
+                        help="control periods before a command acts (realistic: the vehicle's [timing], default 2)")
+    unkind.add_argument("--gps-delay-ms", type=float, default=None, metavar="MS",
+                        help="age of the state a GPS fix describes, 0-1000 (realistic: 200)")
+    unkind.add_argument("--wind", type=float, default=None, metavar="M_S",
+                        help="mean wind speed [m/s] from a seeded direction, gusts as the profile's "
+                             "(realistic: 2 m/s, gusts 0.5 m/s; 0: still air)")
+    unkind.add_argument("--mag-offset-deg", type=float, default=None, metavar="DEG",
+                        help="declination of the simulated field minus the World Magnetic Model's "
+                             "(realistic: 1-2 deg, seeded)")
+
+
+def profile_from_args(args: argparse.Namespace) -> SimProfile:
+    """The --profile preset with the overrides given (ValueError for a bad value)."""
+    pr = PROFILES[args.profile]
+    changes = {}
+    if args.actuation_delay is not None:
+        changes["actuation_delay_periods"] = args.actuation_delay
+    if args.gps_delay_ms is not None:
+        changes["gps_delay_s"] = args.gps_delay_ms / 1000.0
+    if args.wind is not None:
+        changes["wind"] = dataclasses.replace(pr.wind or WindSpec(), mean_m_s=args.wind) if args.wind else None
+    if args.mag_offset_deg is not None:
+        changes["mag_offset_deg"] = args.mag_offset_deg
+    return dataclasses.replace(pr, **changes) if changes else pr
 
 
 def run(args: argparse.Namespace) -> int:
@@ -66,14 +98,25 @@ def run(args: argparse.Namespace) -> int:
     transport, addr = ("tcp", args.tcp) if args.tcp else ("udp", args.udp)
     vehicle, sim = _open(args.vehicle, f"{transport.upper()} {addr[0]}:{addr[1]}", lambda v: Px4Sim.for_vehicle(
         v, addr, transport=transport, lockstep=not args.realtime, seed=args.seed, alpha=args.alpha,
-        alpha_model=args.alpha_model, physics_rate_hz=args.physics_rate,
+        alpha_model=args.alpha_model, physics_rate_hz=args.physics_rate, profile=profile_from_args(args),
         spin_s=default_spin_s(not args.realtime, args.spin_us)))
     if sim is None:
         return 2
     mode = "realtime" if args.realtime else "lockstep"
     print(f"rossgc sitl: {vehicle.name} on {transport} {sim.address[0]}:{sim.address[1]}, {mode}, "
-          f"physics {1.0 / sim.plant.dt_s:.0f} Hz, sensors {1.0 / sim.sensor_period_s:.0f} Hz, alpha {args.alpha.mode}")
+          f"physics {1.0 / sim.plant.dt_s:.0f} Hz, sensors {1.0 / sim.sensor_period_s:.0f} Hz, alpha {args.alpha.mode}, "
+          f"profile {args.profile}: {_describe(sim)}")
     return _run_with_status(sim, args.duration, _status_line, "simulator")
+
+
+def _describe(sim: Px4Sim) -> str:
+    """The imperfections in force, as measured on the built simulator."""
+    wind = sim.plant.wind
+    return (f"actuation delay {sim.actuation_delay_periods} periods, GPS delay "
+            f"{sim.gps_delay_periods * sim.sensor_period_s * 1e3:.0f} ms, wind "
+            f"{'none' if wind is None else f'{wind.spec.mean_m_s:g} m/s gusts {wind.spec.gust_m_s:g} m/s'}, "
+            f"sensor drift {'on' if sim.sensors.drift else 'off'}, "
+            f"ground {'compliant' if sim.plant.contact else 'rigid'}")
 
 
 def _open(vehicle_path: str, where: str, make):
@@ -129,12 +172,17 @@ def _run_ardupilot_json(args: argparse.Namespace) -> int:
     if args.realtime:
         print("rossgc sitl: --realtime does not apply to --ardupilot-json (ArduPilot's JSON SITL is lockstep)")
         return 2
-    vehicle, sim = _open(args.vehicle, f"UDP {addr[0]}:{addr[1]}", lambda v: ArduPilotJsonSim(
-        v, addr, seed=args.seed, alpha=args.alpha, alpha_model=args.alpha_model, min_physics_rate_hz=args.physics_rate))
+    def make(v):
+        pr = profile_from_args(args)  # ArduPilot simulates its own sensors, delays and field: the plant's part only
+        return ArduPilotJsonSim(v, addr, seed=args.seed, alpha=args.alpha, alpha_model=args.alpha_model,
+                                min_physics_rate_hz=args.physics_rate, contact=pr.ground_contact, wind=pr.wind)
+
+    vehicle, sim = _open(args.vehicle, f"UDP {addr[0]}:{addr[1]}", make)
     if sim is None:
         return 2
     print(f"rossgc sitl: {vehicle.name} as ArduPilot JSON backend on udp {sim.address[0]}:{sim.address[1]}, "
-          f"lockstep, physics >= {args.physics_rate:.0f} Hz, alpha {args.alpha.mode}", flush=True)
+          f"lockstep, physics >= {args.physics_rate:.0f} Hz, alpha {args.alpha.mode}, profile {args.profile} "
+          f"(ground and wind only)", flush=True)
     return _run_with_status(sim, args.duration, _json_status_line, "backend")
 
 

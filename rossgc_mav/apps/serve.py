@@ -7,23 +7,30 @@ protocol (the autopilot side; the simulator binds the port).
         [--duration S]
 
 ``--sim ardupilot-json:HOST:PORT`` flies an ArduPilot JSON physics backend instead
-(rossgc_mav/ardupilot_link.py). The vehicle defaults to the one the certificate names.
+(rossgc_mav/links/ardupilot.py), with ``--source state``: the backend sends no sensor stream the
+INS needs. The vehicle defaults to the one the certificate names. Every socket binds loopback
+unless ``--sim-bind`` / ``--gcs-bind`` name another local address (a simulator or ground
+station elsewhere needs one).
 
 Refuses to start (exit 2, one line naming the file and the problem) when the vehicle,
 certificate or policy file is invalid, the certificate was made for another vehicle file or
 nominal gain, it says ``verified: false``, or the policy's Lipschitz bound exceeds the
-certificate's L (or the policy names another certificate). Without --policy it flies PD only.
-Exit status: 0 after a flight (to --duration or --wall-timeout, or stopped by Ctrl-C / SIGTERM
-between two steps: the simulator is disarmed and the log closed); 1 when no sensor data came or
-the simulator fell silent; 2 when it refused to start.
+certificate's L (or the policy names another certificate); likewise for ``--source sensors``
+with an ArduPilot JSON backend and for a non-loopback peer without a bind address. Without
+--policy it flies PD only. Exit status: 0 after a flight (to --duration or --wall-timeout, or
+stopped by Ctrl-C / SIGTERM between two steps: the simulator is disarmed and the log closed); 1
+when no sensor data came, the simulator could not be reached, fell silent or closed the link; 2
+when it refused to start.
 """
 from __future__ import annotations
 
 import argparse
 import contextlib
 import functools
+import ipaddress
 import math
 import signal
+import socket
 import sys
 import threading
 from pathlib import Path
@@ -37,6 +44,7 @@ from rossgc_mav.flight.estimation.estimators import ESTIMATORS
 from rossgc_mav.flight.failsafe.policy import GCS_LOSS_ACTIONS, FailsafeConfig
 from rossgc_mav.core.geodetic import GeoOrigin
 from rossgc_mav.links.polling import default_spin_s
+from rossgc_mav.links.px4 import STATE_ALT_MODES
 from rossgc_mav.gcs.signing import SigningConfig, SigningError, load_key
 
 __all__ = ["add_arguments", "build_reference", "run"]
@@ -46,6 +54,7 @@ EXIT_NO_FLIGHT = 1  # no sensor data came, or the simulator fell silent
 DEFAULT_CERTIFICATE = paths.CERTIFICATES / "iris.json"
 DEFAULT_POLICY = paths.POLICIES / "iris.npz"
 SENSOR_PERIOD_S = 1.0 / 250.0  # lookahead of trajectory targets: one PX4-simulator sensor period
+LOOPBACK = "127.0.0.1"
 
 
 def build_reference(setpoint: str | None, trajectory: str | None, certificate: Certificate | None,
@@ -87,6 +96,14 @@ def _parse_targets(text: str) -> tuple[tuple[str, int], ...]:
     return tuple(out)
 
 
+def _gps_delay_ms(text: str) -> float:
+    """--gps-delay-ms: a delay in [0, 1000) ms (to the estimators a fix over a second old is stale)."""
+    ms = float(text)
+    if not 0.0 <= ms < 1000.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1000) ms, found {text}")
+    return ms
+
+
 def _parse_setpoint(text: str) -> tuple[float, float, float, float]:
     try:
         vals = [float(v) for v in text.split(",")]
@@ -97,12 +114,51 @@ def _parse_setpoint(text: str) -> tuple[float, float, float, float]:
     return vals[0], vals[1], vals[2], vals[3]
 
 
-def _declination(args, home: GeoOrigin | None):
+def _source(source: str | None, json_backend: bool) -> str:
+    """The estimator source: --source, else "sensors"; an ArduPilot JSON backend needs "state" (it
+    sends no HIL_GPS / HIL_SENSOR-style stream: the INS would never become healthy)."""
+    if not json_backend:
+        return source or "sensors"
+    if source == "sensors":
+        raise StartupError("--source sensors cannot fly --sim ardupilot-json: the JSON backend sends no GPS, "
+                           "magnetometer or barometer for the INS; use --source state (the default there)")
+    return "state"
+
+
+def _is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(socket.gethostbyname(host)).is_loopback
+    except (OSError, ValueError):
+        return False
+
+
+def _bind_address(peers: list[str], bind: str | None, option: str) -> str:
+    """The local address a socket that sends to ``peers`` (hosts) binds: ``bind`` (the value of
+    ``option``) if given, else loopback, refused for a peer elsewhere (it would not be reached)."""
+    far = [h for h in peers if not _is_loopback(h)]
+    if bind is None and far:
+        raise StartupError(f"{far[0]} is not a loopback address: give {option} with a local address of this "
+                           "machine (e.g. 0.0.0.0: every interface) to reach it")
+    return LOOPBACK if bind is None else bind
+
+
+def _sim_bind(sim: str, json_backend: tuple[str, int] | None, bind: str | None) -> str:
+    """--sim-bind for the simulator link: it applies to ardupilot-json: and udpout: links."""
+    scheme, _, rest = sim.partition(":")
+    if json_backend is None and scheme != "udpout":
+        if bind is not None:
+            raise StartupError(f"--sim-bind applies to udpout: and ardupilot-json: links ({scheme}: binds the "
+                               "address it names, or connects as a client)")
+        return LOOPBACK
+    return _bind_address([json_backend[0] if json_backend else rest.rpartition(":")[0]], bind, "--sim-bind")
+
+
+def _declination(args, source: str, home: GeoOrigin | None):
     """(declination [rad] or None, on_home hook or None) for the INS filter: --mag-declination-deg,
     else the World Magnetic Model at --home, else at the first fix (the filter waits for it)."""
     if args.mag_declination_deg is not None:
         return math.radians(args.mag_declination_deg), None
-    if args.source != "sensors":
+    if source != "sensors":
         return 0.0, None
     if home is not None:
         try:
@@ -138,7 +194,10 @@ def _parse_home(text: str | None) -> GeoOrigin | None:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sim", default="udpout:127.0.0.1:14560",
                    help="simulator link, pymavlink form (default udpout:127.0.0.1:14560; tcp:127.0.0.1:4560), "
-                        "or ardupilot-json:HOST:PORT for an ArduPilot JSON physics backend")
+                        "or ardupilot-json:HOST:PORT for an ArduPilot JSON physics backend (implies --source state)")
+    p.add_argument("--sim-bind", default=None, metavar="ADDR",
+                   help="local address the udpout: / ardupilot-json: socket binds (default 127.0.0.1; a simulator "
+                        "on another machine needs one, e.g. 0.0.0.0)")
     p.add_argument("--vehicle", default=None,
                    help="vehicle TOML (default: the one the certificate names, else vehicles/iris.toml)")
     p.add_argument("--certificate", default=None,
@@ -147,8 +206,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", default=None, help="policy .npz; without it the service flies PD only")
     p.add_argument("--log", default=None, help="write the flight log (MCAP) here")
     p.add_argument("--log-raw", action="store_true", help="also log every received MAVLink message")
-    p.add_argument("--source", choices=tuple(ESTIMATORS), default="sensors",
-                   help="estimate from HIL_SENSOR+HIL_GPS (INS EKF) or from HIL_STATE_QUATERNION (KF)")
+    p.add_argument("--source", choices=tuple(ESTIMATORS), default=None,
+                   help="estimate from HIL_SENSOR+HIL_GPS (INS EKF; the default) or from HIL_STATE_QUATERNION (KF; "
+                        "the default and only choice with --sim ardupilot-json)")
+    p.add_argument("--state-alt", choices=STATE_ALT_MODES, default="auto",
+                   help="what HIL_STATE_QUATERNION.alt holds: amsl (MAVLink's definition), ned-z-mm (jMAVSim: its "
+                        "local NED z in mm) or auto (default): decided once, the reading that puts a state "
+                        "message within 10 m of the latest HIL_GPS altitude (else the home's) when the other does "
+                        "not; state messages wait until then")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--setpoint", default=None, help="x,y,z,yaw [m, m, m, rad], paper frame (NWU); default 0,0,0,0")
     g.add_argument("--trajectory", choices=refmod.PATHS, default=None,
@@ -161,6 +226,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "PX4 SITL): arm, takeoff, land, setpoints, missions")
     p.add_argument("--gcs-targets", default="127.0.0.1:14550,127.0.0.1:14540",
                    help="with --gcs: where telemetry goes (default %(default)s)")
+    p.add_argument("--gcs-bind", default=None, metavar="ADDR",
+                   help="with --gcs: local address of its socket (default 127.0.0.1; targets on another machine "
+                        "need one, e.g. 0.0.0.0)")
     p.add_argument("--signing-key", default=None,
                    help="with --gcs: MAVLink 2 signing key file (64 hex digits or base64); commands, setpoints "
                         "and missions must then be signed")
@@ -176,6 +244,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mag-declination-deg", type=float, default=None,
                    help="magnetic declination [deg], east positive (default: the World Magnetic Model at --home, "
                         "else at the first GPS fix; jMAVSim's fixed field: about 2.7)")
+    p.add_argument("--gps-delay-ms", type=_gps_delay_ms, default=0.0, metavar="MS",
+                   help="how long before its time stamp a GPS fix was measured, 0-999 ms (PX4's EKF2_GPS_DELAY; "
+                        "jMAVSim stamps its 200 ms old fixes when it sends them: 200)")
     p.add_argument("--no-lockstep", "--realtime", dest="no_lockstep", action="store_true",
                    help="do not set the lockstep flag: for a simulator running in real time "
                         "(--realtime: the name rossgc sitl uses)")
@@ -203,8 +274,15 @@ def run(args: argparse.Namespace) -> int:
         reference = build_reference(args.setpoint, args.trajectory, setup.certificate, args.governor,
                                     trajectory_altitude_m=args.trajectory_altitude)
         home = _parse_home(args.home)
-        declination, on_home = _declination(args, home)
+        try:
+            json_backend = parse_sim(args.sim)
+        except ValueError as e:
+            raise StartupError(f"--sim {e}") from None
+        source = _source(args.source, json_backend is not None)
+        sim_bind = _sim_bind(args.sim, json_backend, args.sim_bind)
+        declination, on_home = _declination(args, source, home)
         gcs_targets = _parse_targets(args.gcs_targets) if args.gcs else None
+        gcs_bind = _bind_address([h for h, _ in gcs_targets], args.gcs_bind, "--gcs-bind") if args.gcs else None
         signing = None
         if args.signing_key:
             if not args.gcs:
@@ -213,34 +291,34 @@ def run(args: argparse.Namespace) -> int:
                 signing = SigningConfig(load_key(args.signing_key))
             except SigningError as e:
                 raise StartupError(str(e)) from None
-        try:
-            json_backend = parse_sim(args.sim)
-        except ValueError as e:
-            raise StartupError(f"--sim {e}") from None
     except StartupError as e:
         print(f"rossgc serve: refusing to start: {e}", file=sys.stderr)
         return EXIT_REFUSED
     if setup.certificate is None:
         print("rossgc serve: no certificate: PD only, V not monitored", file=sys.stderr)
+    try:
+        if json_backend is not None:  # ArduPilot's JSON SITL backend speaks no MAVLink (links/ardupilot.py)
+            link = ArduPilotJsonLink(json_backend, bind=sim_bind)
+        else:
+            link = Px4Link(args.sim, lockstep=not args.no_lockstep, home=home, state_alt=args.state_alt,
+                           bind=sim_bind, spin_s=default_spin_s(not args.no_lockstep, args.spin_us))
+    except OSError as e:  # a TCP simulator not listening, a bind address not of this machine
+        print(f"rossgc serve: cannot open the simulator link {args.sim}: {e.strerror or e}", file=sys.stderr)
+        return EXIT_NO_FLIGHT
     log = None
     if args.log:
         Path(args.log).parent.mkdir(parents=True, exist_ok=True)
         log = FlightLog(args.log)
-    if json_backend is not None:  # ArduPilot's JSON SITL backend speaks no MAVLink (ardupilot_link.py)
-        link = ArduPilotJsonLink(json_backend)
-    else:
-        link = Px4Link(args.sim, lockstep=not args.no_lockstep, home=home,
-                       spin_s=default_spin_s(not args.no_lockstep, args.spin_us))
     announce, gcs = link.send_statustext, None
     if args.gcs:
         from rossgc_mav.gcs.face import GcsFace
         from rossgc_mav.gcs.reference import CommandedReference
 
-        face = GcsFace(targets=gcs_targets, signing=signing)
+        face = GcsFace(bind=gcs_bind, targets=gcs_targets, signing=signing)
         announce = face.announce
         gcs = functools.partial(CommandedReference, face, certificate_ok=setup.certificate is not None)
-    stack = build_stack(setup, link, None if args.gcs else reference, gcs=gcs, source=args.source,
-                        mag_declination_rad=declination,
+    stack = build_stack(setup, link, None if args.gcs else reference, gcs=gcs, source=source,
+                        mag_declination_rad=declination, gps_delay_s=args.gps_delay_ms * 1e-3,
                         failsafe=None if args.no_failsafe else FailsafeConfig(gcs_loss_action=args.gcs_loss_action),
                         log=log, log_raw=args.log_raw, announce=announce,
                         on_home=on_home and (lambda h, estimator: on_home(h, estimator, announce)))
@@ -258,12 +336,13 @@ def run(args: argparse.Namespace) -> int:
     print(f"rossgc serve: {summary.steps} steps, {summary.sim_time_s:.2f} s sensor time in "
           f"{summary.wall_time_s:.2f} s; mode {summary.final_mode}; fallbacks {summary.fallbacks}; "
           f"V<=c {'-' if math.isnan(summary.certified_fraction) else f'{100 * summary.certified_fraction:.1f}'} "
-          f"% of steps; drops {summary.link_drops or 0}; stopped by {stopped_by}")
+          f"% of steps; drops {summary.link_drops or 0}; dropped samples answered {summary.answered_drops}; "
+          f"stopped by {stopped_by}")
     if summary.steps == 0:
         print(f"rossgc serve: no sensor data from the simulator at {args.sim} in {summary.wall_time_s:.1f} s",
               file=sys.stderr)
         return EXIT_NO_FLIGHT
-    return EXIT_NO_FLIGHT if summary.stopped_by == "link silent" else 0
+    return EXIT_NO_FLIGHT if summary.stopped_by in ("link silent", "link closed") else 0
 
 
 @contextlib.contextmanager

@@ -74,6 +74,10 @@ class Vehicle:
     S0_half_width: tuple[float, float, float, float]  # pos m, angle rad, vel m/s, rate rad/s
     sha256: str  # of the TOML bytes the vehicle was parsed from
     source: str  # file name, for messages
+    # optional [timing]: the control period [s] (default the 250 Hz sensor period) and how many of
+    # them pass before a motor command acts (jMAVSim measured: 2); the realistic SITL's default delay
+    control_period_s: float = 0.004
+    actuation_delay_periods: int = 2
 
     @property
     def hover_thrust_N(self) -> float:
@@ -153,6 +157,7 @@ def parse_vehicle(raw: bytes, source: str = "<vehicle>") -> Vehicle:
     K, K_src = r.nominal_gain()
     L0 = r.number("search.L0", positive=True)
     s0 = r.vector("search.S0_half_width", 4, positive=True)
+    period, delay = r.timing()
     name = doc.get("name", Path(source).stem)
     if not isinstance(name, str):
         raise VehicleError(f"{source}: name must be a string")
@@ -161,7 +166,8 @@ def parse_vehicle(raw: bytes, source: str = "<vehicle>") -> Vehicle:
                    thrust_curve=curve, motor_time_constant_s=tau, alpha_lower=alo, alpha_upper=ahi,
                    alpha_model=amodel, pd_gains=gains, nominal_gain=K,
                    nominal_gain_source=K_src, L0=L0, S0_half_width=s0,
-                   sha256=hashlib.sha256(raw).hexdigest(), source=source)
+                   sha256=hashlib.sha256(raw).hexdigest(), source=source,
+                   control_period_s=period, actuation_delay_periods=delay)
 
 
 class _Reader:
@@ -211,6 +217,22 @@ class _Reader:
         K = tuple(tuple(self._check(f"nominal_gain.K[{i}][{j}]", x) for j, x in enumerate(row))
                   for i, row in enumerate(rows))
         return K, str(self.doc["nominal_gain"].get("source", "nominal_gain.K"))
+
+    def timing(self) -> tuple[float, int]:
+        """(timing.control_period_s [s], timing.actuation_delay_periods): the optional [timing]
+        table, each field defaulting to the Vehicle dataclass default."""
+        if "timing" not in self.doc:
+            return Vehicle.control_period_s, Vehicle.actuation_delay_periods
+        if not isinstance(self.doc["timing"], dict):
+            raise VehicleError(f"{self.source}: timing must be a table")
+        t = self.doc["timing"]
+        period = (self.number("timing.control_period_s", positive=True) if "control_period_s" in t
+                  else Vehicle.control_period_s)
+        delay = t.get("actuation_delay_periods", Vehicle.actuation_delay_periods)
+        if isinstance(delay, bool) or not isinstance(delay, int) or delay < 0:
+            raise VehicleError(f"{self.source}: timing.actuation_delay_periods must be an integer >= 0, "
+                               f"found {delay!r}")
+        return period, delay
 
     def motors(self) -> tuple[Motor, ...]:
         ms = self._get("motors")

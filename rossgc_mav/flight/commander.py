@@ -13,12 +13,25 @@ feed-forward).
 Modes (PX4 names, the GCS face maps them to PX4 custom modes):
     HOLD      hold the position reference (PX4 AUTO.LOITER); the mode while disarmed
     TAKEOFF   climb to home + takeoff altitude, then HOLD           (AUTO.TAKEOFF)
-    LAND      descend at land speed, disarm once landed             (AUTO.LAND)
+    LAND      descend at land speed until disarmed                  (AUTO.LAND)
     MISSION   fly the uploaded waypoints, then HOLD or LAND         (AUTO.MISSION)
     RTL       go above home at the current altitude, then LAND      (AUTO.RTL)
     OFFBOARD  track Setpoint commands; HOLD if they stop            (OFFBOARD)
-Arming is refused (with the reason) unless the estimator is healthy and the stability
-certificate is loaded and ok; force-arming does not skip these checks.
+Arming is refused (with the reason) unless the estimate has converged (healthy for
+``arm_converged_s`` with standard deviations below the ``arm_*_std`` limits), the vehicle is still
+and the stability certificate is loaded and ok; force-arming does not skip these checks.
+
+Landed or not comes from the land detector (rossgc_mav.flight.land_detector, ``inputs.landing``).
+Armed on the ground before a flight, and in LAND, the reference presses down: it descends at land
+speed, at most ``land_below_m`` below the estimate, which the land detector reads as a commanded
+descent (the motors then idle on the ground, as PX4's). Landed for ``disarm_land_s`` after a flight
+(PX4 COM_DISARM_LAND), or for ``auto_disarm_s`` after arming without one (COM_DISARM_PRFLT), disarms.
+
+The failsafe's commands come separately (``inputs.failsafe``, no verdicts): its hold is a
+:class:`Pause` (the active takeoff, move, mission, RTL or offboard flight stops where the vehicle
+is) and :class:`Resume` flies it on from where the vehicle then is; a user command in between
+cancels the pause. A landing is never replaced: during LAND the failsafe's Pause, Hold and RTL
+are refused, and the descent goes on (PX4 does not leave a landing for a milder action).
 """
 from __future__ import annotations
 
@@ -30,10 +43,11 @@ import numpy as np
 from rossgc_mav.core.frames import wrap_pi
 from rossgc_mav.core.trajectory import Trajectory, min_snap
 from rossgc_mav.core.vehicle import N_STATE
+from rossgc_mav.flight.land_detector import LandDetection
 
 __all__ = [
     "Arm", "Disarm", "Takeoff", "Land", "Hold", "ReturnToLaunch", "SetMode", "Setpoint", "Goto",
-    "MissionUploaded", "MissionCleared", "SetParam", "Command", "Verdict", "CommanderConfig",
+    "Pause", "Resume", "MissionUploaded", "MissionCleared", "SetParam", "Command", "Verdict", "CommanderConfig",
     "CommanderInputs", "CommanderOutput", "Commander", "MODES", "LANDED_STATES",
 ]
 
@@ -92,6 +106,16 @@ class Goto:
 
 
 @dataclass(frozen=True)
+class Pause:
+    """The failsafe's hold: stop where the vehicle is and keep the active flight to resume."""
+
+
+@dataclass(frozen=True)
+class Resume:
+    """The failsafe's resume: fly the paused flight on from where the vehicle is."""
+
+
+@dataclass(frozen=True)
 class MissionUploaded:
     """A complete mission: waypoints (N, 3) NWU [m], the mission item seq of each, cruise
     speed [m/s] (None: config) and whether the last item is a landing."""
@@ -112,7 +136,7 @@ class SetParam:
     value: float
 
 
-Command = (Arm | Disarm | Takeoff | Land | Hold | ReturnToLaunch | SetMode | Setpoint | Goto
+Command = (Arm | Disarm | Takeoff | Land | Hold | ReturnToLaunch | SetMode | Setpoint | Goto | Pause | Resume
            | MissionUploaded | MissionCleared | SetParam)
 
 
@@ -128,15 +152,19 @@ class CommanderConfig:
     takeoff_alt_m: float = 2.5  # PX4 MIS_TAKEOFF_ALT default
     cruise_speed_m_s: float = 1.0  # peak speed of moves and missions
     land_speed_m_s: float = 0.5  # descent rate of the landing reference
-    land_below_m: float = 0.3  # the landing reference ends this far below home (firm contact)
-    landed_height_m: float = 0.15  # within this of home and ...
-    landed_speed_m_s: float = 0.25  # ... slower than this for ...
-    landed_time_s: float = 1.0  # ... this long counts as landed
+    land_below_m: float = 0.3  # the landing reference stays at most this far below the estimate
     takeoff_reached_m: float = 0.3  # takeoff ends when this close to its target altitude
     offboard_timeout_s: float = 1.0  # no Setpoint for this long in OFFBOARD -> HOLD
-    auto_disarm_s: float = 10.0  # armed on the ground without taking off -> disarm (PX4 too)
+    auto_disarm_s: float = 10.0  # PX4 COM_DISARM_PRFLT: armed and landed without a flight -> disarm [s]
+    disarm_land_s: float = 2.0  # PX4 COM_DISARM_LAND: landed this long after a flight -> disarm [s]; <= 0: never
     min_move_s: float = 1.0  # shortest move duration
-    velocity_feedforward: bool = True  # False: reference velocities 0 (a moving hover point)
+    velocity_feedforward: bool = True  # False: reference velocities 0 (a moving hover point); a landing
+    # keeps its descent rate (the land detector reads it as the commanded descent)
+    arm_converged_s: float = 1.0  # arming needs an estimate healthy this long [s] ...
+    arm_pos_std_m: float = 0.5  # ... with position, ...
+    arm_vel_std_m_s: float = 0.25  # ... velocity ...
+    arm_att_std_rad: float = 0.05  # ... and attitude standard deviations at most these
+    arm_max_speed_m_s: float = 0.25  # arming needs a vehicle slower than this
 
     # PX4 parameter name -> (field, min, max); the GCS face serves these over PARAM_*.
     PARAMS = {
@@ -144,6 +172,7 @@ class CommanderConfig:
         "MPC_XY_CRUISE": ("cruise_speed_m_s", 0.1, 5.0),
         "MPC_LAND_SPEED": ("land_speed_m_s", 0.1, 2.0),
         "COM_DISARM_PRFLT": ("auto_disarm_s", 1.0, 60.0),
+        "COM_DISARM_LAND": ("disarm_land_s", -1.0, 20.0),
     }
 
     def params(self) -> dict[str, float]:
@@ -167,6 +196,9 @@ class CommanderInputs:
     estimator_healthy: bool
     certificate_ok: bool
     commands: tuple = ()  # Command instances, answered in order by CommanderOutput.verdicts
+    failsafe: tuple = ()  # the failsafe's commands (Pause, Resume, Hold, Land, RTL, Disarm): no verdicts
+    state_std: np.ndarray | None = None  # (12,) standard deviations of the estimate; None: not known
+    landing: LandDetection = field(kw_only=True)  # the land detector's output for this step
 
 
 @dataclass(frozen=True)
@@ -182,6 +214,7 @@ class CommanderOutput:
     mission_count: int  # mission items up to the last waypoint (0: no mission)
     mission_current: int  # item seq being flown to / next (-1: none)
     mission_reached: int  # last item seq reached (-1: none)
+    estimate_converged: bool  # the estimate passes the arming checks (the GCS's prearm health)
     config: CommanderConfig = field(default_factory=CommanderConfig)
 
 
@@ -189,7 +222,25 @@ class CommanderOutput:
 class _Move:
     traj: Trajectory
     yaw_rad: float
+    speed_m_s: float  # peak speed of each segment
     seqs: tuple[int, ...] = ()  # mission item seq per waypoint after the start point
+
+    def ahead(self, t_s: float) -> tuple[list[np.ndarray], tuple[int, ...]]:
+        """The waypoints not yet passed at t_s [s] (at least the last) and their mission seqs."""
+        times = self.traj.times_s
+        ks = [k for k in range(1, len(times)) if times[k] > t_s] or [len(times) - 1]
+        return [self.traj.derivative(times[k], 0) for k in ks], tuple(self.seqs[k - 1] for k in ks if self.seqs)
+
+
+@dataclass(frozen=True)
+class _Paused:
+    """A flight the failsafe paused: its mode, what follows its move, and the waypoints left."""
+    mode: str
+    after: str
+    points: list
+    seqs: tuple[int, ...]
+    speed_m_s: float
+    yaw_rad: float
 
 
 def _move(start_m, points_m, t0: float, speed: float, min_s: float, yaw: float, seqs=()) -> _Move:
@@ -198,7 +249,7 @@ def _move(start_m, points_m, t0: float, speed: float, min_s: float, yaw: float, 
     pts = np.vstack([np.asarray(start_m, float)[None], np.asarray(points_m, float)])
     seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     dur = np.maximum(35.0 / 16.0 * seg / speed, min_s)
-    return _Move(min_snap(pts, t0 + np.concatenate([[0.0], np.cumsum(dur)])), yaw, tuple(seqs))
+    return _Move(min_snap(pts, t0 + np.concatenate([[0.0], np.cumsum(dur)])), yaw, speed, tuple(seqs))
 
 
 class Commander:
@@ -213,9 +264,12 @@ class Commander:
         self._yaw = 0.0
         self._move: _Move | None = None
         self._land_ref_z = 0.0
-        self._landed_since: float | None = None
         self._armed_at = 0.0
-        self._took_off = False
+        self._airborne = False  # left the ground since arming (the land detector said so)
+        self._landed_since: float | None = None
+        self._healthy_since: float | None = None
+        self._landing: LandDetection | None = None  # this step's land detection
+        self._paused: _Paused | None = None
         self._setpoint: Setpoint | None = None
         self._setpoint_t = -np.inf
         self._mission: MissionUploaded | None = None
@@ -234,15 +288,16 @@ class Commander:
             Time of this step [s], any monotonic origin; a step back in time counts as dt = 0.
         inputs : CommanderInputs
             ``state`` (12,) estimate in paper frame (x y z [m] NWU, phi theta psi [rad],
-            vx vy vz [m/s], p q r [rad/s]), estimator and certificate health, and the commands
-            received since the last step, answered in order.
+            vx vy vz [m/s], p q r [rad/s]), its standard deviations (12,) in the same units,
+            estimator and certificate health, the land detection of this step, the commands
+            received since the last step (answered in order) and the failsafe's commands.
 
         Returns
         -------
         CommanderOutput
             Armed flag, mode, landed state, ``reference`` (12,) in the same state order and
-            frame, ``home_m`` (3,) NWU [m], one :class:`Verdict` per command, events to announce
-            and the mission progress.
+            frame, ``home_m`` (3,) NWU [m], one :class:`Verdict` per received command, events to
+            announce, the mission progress and whether the estimate would pass the arming checks.
 
         Raises
         ------
@@ -258,24 +313,32 @@ class Commander:
             self._home = s[0:3].copy()
             self._hold = s[0:3].copy()
             self._yaw = float(s[5])
+        self._healthy_since = (t_s if self._healthy_since is None else self._healthy_since) \
+            if inputs.estimator_healthy else None
+        self._landing = inputs.landing
         events: list[str] = []
         verdicts = tuple(self._handle(c, t_s, s, inputs, events) for c in inputs.commands)
+        for c in inputs.failsafe:
+            self._handle(c, t_s, s, inputs, events, from_failsafe=True)
         ref = self._step(t_s, dt, s, events)
         return CommanderOutput(
-            time_s=t_s, armed=self._armed, mode=self._mode, landed_state=self._landed_state(s),
+            time_s=t_s, armed=self._armed, mode=self._mode, landed_state=self._landed_state(),
             reference=ref, home_m=self._home.copy(), verdicts=verdicts, events=tuple(events),
             mission_count=0 if self._mission is None else max(self._mission.item_seq, default=-1) + 1,
             mission_current=self._mission_current, mission_reached=self._mission_reached,
-            config=self.config)
+            estimate_converged=not self._not_converged(t_s, inputs), config=self.config)
 
     # --- commands -------------------------------------------------------------------------------
-    def _handle(self, c, t: float, s: np.ndarray, inputs: CommanderInputs, events: list[str]) -> Verdict:
+    def _handle(self, c, t: float, s: np.ndarray, inputs: CommanderInputs, events: list[str],
+                from_failsafe: bool = False) -> Verdict:
+        if isinstance(c, (Disarm, Takeoff, Land, Hold, ReturnToLaunch, Goto, SetMode)) and not from_failsafe:
+            self._paused = None  # the user takes over from a failsafe pause
         if isinstance(c, Arm):
             return self._arm(t, s, inputs, events)
         if isinstance(c, Disarm):
             if not self._armed:
                 return Verdict(True)
-            if not c.force and not self._on_ground(s):
+            if not c.force and not self._landing.landed:
                 return Verdict(False, "disarm denied: in the air (land first, or force)")
             self._disarm(s, events, "disarmed" + (" (forced)" if c.force else ""))
             return Verdict(True)
@@ -302,9 +365,18 @@ class Commander:
             self._setpoint, self._setpoint_t = c, t
             return Verdict(True)
         if not self._armed:
-            if isinstance(c, (Hold, Land)) or (isinstance(c, SetMode) and c.mode in ("HOLD", "LAND")):
+            if isinstance(c, (Hold, Land, Pause, Resume)) or (isinstance(c, SetMode) and c.mode in ("HOLD", "LAND")):
                 return Verdict(True)  # nothing to do on the ground
             return Verdict(False, f"{_name(c)} denied: disarmed")
+        if from_failsafe and self._mode == "LAND" and isinstance(c, (Pause, Hold, ReturnToLaunch)):
+            events.append(f"landing goes on: failsafe {type(c).__name__} ignored")
+            return Verdict(False, "landing")
+        if isinstance(c, Pause):
+            self._pause(t, s)
+            return Verdict(True)
+        if isinstance(c, Resume):
+            self._resume(t, s)
+            return Verdict(True)
         if isinstance(c, Takeoff):
             return self._takeoff(t, s, c.alt_m)
         if isinstance(c, Land):
@@ -328,23 +400,45 @@ class Commander:
     def _arm(self, t, s, inputs, events) -> Verdict:
         if self._armed:
             return Verdict(True)
-        if not inputs.estimator_healthy:
-            return Verdict(False, "arming denied: estimator not healthy")
+        why = self._not_converged(t, inputs)
+        if why:
+            return Verdict(False, f"arming denied: {why}")
         if not inputs.certificate_ok:
             return Verdict(False, "arming denied: no valid stability certificate")
-        if abs(s[8]) > self.config.landed_speed_m_s:
+        if not np.linalg.norm(s[6:9]) <= self.config.arm_max_speed_m_s:
             return Verdict(False, "arming denied: vehicle is moving")
-        self._armed, self._armed_at, self._took_off = True, t, False
+        self._armed, self._armed_at, self._airborne = True, t, False
         self._home = s[0:3].copy()
         self._yaw = float(s[5])
         self._enter_hold(s)
+        self._land_ref_z = float(s[2])
         self._landed_since = None
         events.append("armed")
         return Verdict(True)
 
+    def _not_converged(self, t, inputs: CommanderInputs) -> str:
+        """Why the estimate fails the arming checks ("" when it passes): healthy for arm_converged_s
+        and standard deviations of position, velocity and attitude at most their limits."""
+        c = self.config
+        if self._healthy_since is None:
+            return "estimator not healthy"
+        if t - self._healthy_since < c.arm_converged_s:
+            return f"estimate converging ({t - self._healthy_since:.1f} of {c.arm_converged_s:g} s healthy)"
+        std = inputs.state_std
+        if std is None:
+            return ""
+        for name, sl, limit, unit in (("position", slice(0, 3), c.arm_pos_std_m, "m"),
+                                      ("velocity", slice(6, 9), c.arm_vel_std_m_s, "m/s"),
+                                      ("attitude", slice(3, 6), c.arm_att_std_rad, "rad")):
+            worst = float(np.max(std[sl]))
+            if not worst <= limit:
+                return f"estimate not converged: {name} std {worst:.2f} {unit}"
+        return ""
+
     def _disarm(self, s, events, why: str):
         self._armed = False
         self._move = None
+        self._paused = None
         self._mode = "HOLD"
         self._hold = s[0:3].copy()
         events.append(why)
@@ -376,7 +470,7 @@ class Commander:
         elif mode == "OFFBOARD":
             if self._setpoint is None or t - self._setpoint_t > self.config.offboard_timeout_s:
                 return Verdict(False, "offboard denied: no recent setpoint (stream setpoints first)")
-            self._mode, self._move, self._took_off = "OFFBOARD", None, True
+            self._mode, self._move = "OFFBOARD", None
         elif mode == "MISSION":
             if self._mission is None or not self._mission.waypoints_m:
                 return Verdict(False, "mission denied: no mission uploaded")
@@ -390,15 +484,35 @@ class Commander:
             return Verdict(False, f"mode {mode} not supported")
         return Verdict(True)
 
+    def _pause(self, t, s):
+        """Hold where the vehicle is; keep the active flight (a move, or offboard) to resume."""
+        if self._paused is not None or (self._move is None and self._mode != "OFFBOARD"):
+            return  # already paused, or holding anyway
+        if self._move is None:
+            self._paused = _Paused("OFFBOARD", self._after_move, [], (), self.config.cruise_speed_m_s, self._yaw)
+        else:
+            points, seqs = self._move.ahead(t)
+            self._paused = _Paused(self._mode, self._after_move, points, seqs, self._move.speed_m_s,
+                                   self._move.yaw_rad)
+        self._enter_hold(s)
+
+    def _resume(self, t, s):
+        """Fly the paused flight on from the vehicle's position: the waypoints it had not passed."""
+        p, self._paused = self._paused, None
+        if p is None:
+            return
+        if p.points:
+            self._start_move(t, p.points, p.yaw_rad, p.after, start=s[0:3], seqs=p.seqs, speed=p.speed_m_s)
+        self._mode = p.mode
+
     # --- per-step behaviour ---------------------------------------------------------------------
     def _step(self, t, dt, s, events) -> np.ndarray:
         if not self._armed:
             return s.copy()
-        ref = np.zeros(N_STATE)
-        on_ground = self._on_ground(s)
-        if not self._took_off and self._mode == "HOLD" and t - self._armed_at > self.config.auto_disarm_s:
-            self._disarm(s, events, "auto-disarmed: no takeoff")
+        self._airborne = self._airborne or not self._landing.landed
+        if self._auto_disarm(t, s, events):
             return s.copy()
+        ref = np.zeros(N_STATE)
         if self._mode == "OFFBOARD":
             if t - self._setpoint_t > self.config.offboard_timeout_s:
                 events.append("offboard setpoints lost: holding")
@@ -423,25 +537,35 @@ class Commander:
                     if self._mode == "MISSION":
                         events.append("mission finished")
                     self._mode = "HOLD"
-        if self._move is None and self._mode == "LAND":
-            self._land_ref_z = max(self._land_ref_z - self.config.land_speed_m_s * dt,
-                                   self._home[2] - self.config.land_below_m)
-            ref[0:2], ref[2] = self._hold[0:2], self._land_ref_z
-            ref[8] = -self.config.land_speed_m_s if ref[2] > self._home[2] - self.config.land_below_m else 0.0
-            ref[5] = self._yaw
-            if on_ground:
-                self._landed_since = t if self._landed_since is None else self._landed_since
-                if t - self._landed_since >= self.config.landed_time_s:
-                    self._disarm(s, events, "landed, disarmed")
-                    return s.copy()
-            else:
-                self._landed_since = None
-        elif self._move is None:
+        if self._move is None and (self._mode == "LAND" or (self._mode == "HOLD" and not self._airborne)):
+            # landing, or armed on the ground before a flight: press down (the land detector's descent)
+            self._land_ref_z = max(self._land_ref_z - self.config.land_speed_m_s * dt, s[2] - self.config.land_below_m)
+            ref[0:2], ref[2], ref[5] = self._hold[0:2], self._land_ref_z, wrap_pi(self._yaw)
+            ref[8] = -self.config.land_speed_m_s
+            return ref
+        if self._move is None:
             ref[0:3], ref[5] = self._hold, self._yaw
         ref[5] = wrap_pi(ref[5])
         if not self.config.velocity_feedforward:
             ref[6:9] = 0.0
         return ref
+
+    def _auto_disarm(self, t, s, events) -> bool:
+        """Disarm once landed for disarm_land_s after a flight, or auto_disarm_s after arming without
+        one (holding or landing, no move under way); True when it did."""
+        if not self._landing.landed:
+            self._landed_since = None
+            return False
+        self._landed_since = t if self._landed_since is None else self._landed_since
+        c = self.config
+        if self._airborne:
+            if 0.0 < c.disarm_land_s <= t - self._landed_since:
+                self._disarm(s, events, "landed, disarmed")
+                return True
+        elif self._mode in ("HOLD", "LAND") and self._move is None and t - self._armed_at > c.auto_disarm_s:
+            self._disarm(s, events, "auto-disarmed: no takeoff")
+            return True
+        return False
 
     def _move_done(self, s) -> bool:
         """A takeoff waits until the climb is (nearly) done; other moves end on time."""
@@ -465,7 +589,6 @@ class Commander:
         self._move = _move(start, points, t, speed or self.config.cruise_speed_m_s,
                            self.config.min_move_s, yaw, seqs)
         self._after_move = after
-        self._took_off = True
 
     def _current_ref_pos(self, t) -> np.ndarray:
         if self._move is not None:
@@ -480,20 +603,17 @@ class Commander:
     def _enter_land(self, s) -> Verdict:
         self._land_ref_z = float(min(self._current_ref_pos(self._last_t)[2], s[2]))
         self._hold = np.array([s[0], s[1], self._land_ref_z])
-        self._mode, self._move, self._landed_since = "LAND", None, None
+        self._mode, self._move = "LAND", None
         return Verdict(True)
 
-    def _on_ground(self, s) -> bool:
-        return bool(s[2] - self._home[2] <= self.config.landed_height_m and abs(s[8]) <= self.config.landed_speed_m_s)
-
-    def _landed_state(self, s) -> str:
+    def _landed_state(self) -> str:
         if not self._armed:
             return "ON_GROUND"
         if self._mode == "TAKEOFF":
             return "TAKEOFF"
         if self._mode == "LAND":
-            return "LANDING"
-        return "ON_GROUND" if not self._took_off and self._on_ground(s) else "IN_AIR"
+            return "ON_GROUND" if self._landing.landed else "LANDING"
+        return "ON_GROUND" if self._landing.landed else "IN_AIR"
 
 
 def _name(c) -> str:

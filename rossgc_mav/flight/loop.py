@@ -2,9 +2,21 @@
 a :class:`~rossgc_mav.flight.messages.StepRecord` out.
 
 Step order (:meth:`ControlLoop.decide`, everything the actuator command depends on):
-estimator -> failsafe -> reference -> monitor -> controller. The caller sends the command, then
-:meth:`ControlLoop.after_send` does what the command need not wait for: the GCS exchange (its
-commands take effect at the next step), the flight log and the history.
+estimator -> land and crash detection -> failsafe -> reference -> monitor -> controller -> motor
+gate. The caller sends the command, then :meth:`ControlLoop.after_send` does what the command need
+not wait for: the GCS exchange (its commands take effect at the next step), the flight log and the
+history.
+
+With an arming arbiter (a loop on a simulator link):
+- land detection (rossgc_mav.flight.land_detector) on the estimate and on what the previous step
+  sent (collective thrust, the reference's vertical velocity); every step's detection goes to the
+  ``on_landing`` callables (the failsafe, the GCS commander) before they run, and its landed flag
+  to ``estimator.set_landed`` where the estimator has one (a zero-velocity constraint while
+  landed), each time it changes;
+- crash detection (rossgc_mav.flight.crash_detector): a crash cuts the motors through the arbiter
+  (latched until the next disarm and arming) and is announced once, CRITICAL;
+- the motor gate: disarmed, or idle on the ground (:attr:`LandDetection.idle`), the step sends zero
+  thrust on every channel (the controller's u_pd / u_nn stay in the record for the log).
 """
 from __future__ import annotations
 
@@ -15,16 +27,19 @@ from typing import Callable, Sequence
 import numpy as np
 
 from rossgc_mav.artifacts.certificate import Certificate
+from rossgc_mav.flight.arming import ArmingArbiter
 from rossgc_mav.flight.controller import Controller, deviation
+from rossgc_mav.flight.crash_detector import CrashDetector
+from rossgc_mav.flight.land_detector import LandDetection, LandDetector, LandInputs
 from rossgc_mav.flight.log.flightlog import FlightLog
-from rossgc_mav.flight.messages import StepRecord
+from rossgc_mav.flight.messages import ControlOutput, Estimate, StepRecord
 from rossgc_mav.flight.monitor import Monitor, REENGAGE_FRACTION, SEVERITY_INFO, SEVERITY_WARNING
 from rossgc_mav.flight.ports import AfterSend, Estimator, Reference, Supervisor
 from rossgc_mav.links.px4 import Received
 
 __all__ = ["ControlLoop"]
 
-_SEVERITY_NOTICE = 5
+_SEVERITY_CRITICAL, _SEVERITY_NOTICE = 2, 5
 
 
 class ControlLoop:
@@ -44,6 +59,10 @@ class ControlLoop:
     announce : optional (text, MAV_SEVERITY) -> None for every event (STATUSTEXT).
     failsafe : optional Supervisor (stale data, divergence, GCS loss); it runs before the reference.
     after_send : work done after the actuator command is sent, in this order (the GCS exchange).
+    arming : the link's arming arbiter: the motor gate reads it, a crash cuts through it; None: no
+        gate, and no land or crash detection (a loop fed recorded measurements).
+    land_detector, crash_detector : the detectors of the module docstring (need ``arming``).
+    on_landing : callables given each step's LandDetection before the failsafe and the reference.
     """
 
     def __init__(self, controller: Controller, estimator: Estimator, reference: Reference, *,
@@ -51,9 +70,13 @@ class ControlLoop:
                  truth: Callable[[], np.ndarray] | None = None, keep_history: bool = False,
                  reengage_fraction: float = REENGAGE_FRACTION,
                  announce: Callable[[str, int], None] | None = None, failsafe: Supervisor | None = None,
-                 after_send: Sequence[AfterSend] = ()):
+                 after_send: Sequence[AfterSend] = (), arming: ArmingArbiter | None = None,
+                 land_detector: LandDetector | None = None, crash_detector: CrashDetector | None = None,
+                 on_landing: Sequence[Callable[[LandDetection], None]] = ()):
         if controller.has_policy and certificate is None:
             raise ValueError("a policy may only fly with a certificate (the monitor needs P and c)")
+        if arming is None and (land_detector is not None or crash_detector is not None):
+            raise ValueError("the land and crash detectors need the arming arbiter")
         self.controller, self.estimator, self.reference = controller, estimator, reference
         self.P = None if certificate is None else np.asarray(certificate.P, dtype=float)
         level = 1.0 if certificate is None else certificate.level
@@ -63,6 +86,12 @@ class ControlLoop:
         self.announce = announce
         self.failsafe = failsafe
         self._after_send = tuple(after_send)
+        self.arming, self.land_detector, self.crash_detector = arming, land_detector, crash_detector
+        self._on_landing = tuple(on_landing)
+        self._set_landed = getattr(estimator, "set_landed", None)  # an estimator's zero-velocity constraint
+        self._landed: bool | None = None  # last flag given to set_landed
+        self._sent_thrust_N = math.nan  # collective thrust sent at the previous step
+        self._sent_ref_vz = math.nan  # ... and its reference's vertical velocity
         self.events: list[tuple[float, str, int]] = []
         self.steps = 0
         self.certified_steps = 0  # steps with V <= c
@@ -92,8 +121,10 @@ class ControlLoop:
 
     def decide(self, t_s: float) -> StepRecord:
         """Everything that the actuator command for the sample at t_s [s] depends on (events
-        included): estimate, failsafe, reference, V = s^T P s, monitor, controller."""
+        included): estimate, land and crash detection, failsafe, reference, V = s^T P s, monitor,
+        controller, motor gate."""
         est = self.estimator.estimate(t_s)
+        landing = self._detect(t_s, est)
         fs = None if self.failsafe is None else self.failsafe.step(t_s, est, self.event)
         if fs is not None and fs.reference is not None:
             ref = fs.reference
@@ -105,6 +136,9 @@ class ControlLoop:
         if fs is not None and not fs.decision.allow_nn:
             decision = replace(decision, use_nn=False, mode=f"failsafe: {fs.decision.phase}")
         out = self.controller.step(t_s, s, decision.use_nn)
+        if self.arming is not None and (not self.arming.armed or (landing is not None and landing.idle)):
+            out = _motors_off(out)
+        self._sent_thrust_N, self._sent_ref_vz = float(out.thrust_N.sum()), float(ref.state[8])
         self.steps += 1
         if self.P is not None and V <= self.monitor.level:
             self.certified_steps += 1
@@ -116,6 +150,24 @@ class ControlLoop:
             self.event(t_s, decision.event, decision.severity)
         truth = None if self.truth is None else np.asarray(self.truth(), dtype=float)
         return StepRecord(t_s, est, ref, V, decision, out, truth)
+
+    def _detect(self, t_s: float, est: Estimate) -> LandDetection | None:
+        """Land and crash detection for the step at t_s [s] (module docstring)."""
+        landing = None
+        if self.land_detector is not None:
+            landing = self.land_detector.update(t_s, LandInputs(est.state, self._sent_thrust_N, self._sent_ref_vz,
+                                                                self.arming.armed))
+            for sink in self._on_landing:
+                sink(landing)
+            if self._set_landed is not None and landing.landed != self._landed:
+                self._set_landed(landing.landed)
+            self._landed = landing.landed
+        if self.crash_detector is not None:
+            crash = self.crash_detector.update(t_s, est.state, self.arming.armed)
+            if crash.new:
+                self.arming.cut()
+                self.event(t_s, f"crash detected: {crash.reason}", _SEVERITY_CRITICAL)
+        return landing
 
     def after_send(self, rec: StepRecord) -> None:
         """What follows the actuator command of a decided step, off the sensor -> actuator window:
@@ -164,3 +216,9 @@ class ControlLoop:
                                        "V": r.V, "level": level, "V_over_c": r.V / level, "mode": d.mode})
         if r.truth is not None:
             self.log.write("/truth", t, {"state": r.truth.tolist()})
+
+
+def _motors_off(out: ControlOutput) -> ControlOutput:
+    """The step's output with zero thrust, zero commands and zero channels."""
+    zero = np.zeros_like(out.thrust_N)
+    return replace(out, thrust_N=zero, motor_cmd=zero, controls=np.zeros_like(out.controls), saturated=False)

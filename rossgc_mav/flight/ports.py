@@ -4,8 +4,8 @@ they are given, as :class:`typing.Protocol` s (structural: an implementation nee
 ========================  =====================================================  ==============================
 port                      who uses it                                            implementations
 ========================  =====================================================  ==============================
-:class:`Estimator`        ControlLoop (measure, estimate), FlightService         estimation.estimators.InsEkf,
-                          (counters)                                             StateKf
+:class:`Estimator`        ControlLoop (measure, estimate), FlightService         estimation.ins_ekf.InsEkf,
+                          (counters), the land detector (set_landed)             estimation.state_kf.StateKf
 :class:`Reference`        ControlLoop.decide                                     reference.PathReference,
                                                                                  gcs.reference.CommandedReference
 :class:`AfterSend`        ControlLoop.after_send (off the timed window)          gcs.reference.CommandedReference
@@ -40,8 +40,9 @@ Announce = Callable[[float, str, int], None]
 
 
 class EstimatorCounters(Protocol):
-    state: int  # state messages fused (the service re-requests the stream while it is 0)
+    state: int  # state messages received (the service re-requests the stream while it is 0)
     rejected: int  # gated innovations (ServiceSummary.estimator_rejections)
+    gps_resets: int  # position and velocity reset to GPS after rejected fixes in a row
 
 
 class Estimator(Protocol):
@@ -54,6 +55,10 @@ class Estimator(Protocol):
     def on_gps(self, m: GpsMeasurement) -> None: ...
 
     def on_state(self, m: StateMeasurement) -> None: ...
+
+    def set_landed(self, landed: bool) -> None:
+        """Whether the vehicle is on the ground (the land detector's verdict, given whenever it
+        changes): while landed the INS filter fuses zero velocity; a filter may ignore it."""
 
     def estimate(self, t_s: float) -> Estimate: ...
 
@@ -96,6 +101,7 @@ class SimulatorLink(Protocol):
 
     lockstep: bool  # the simulator waits for an answer to every sensor sample
     armed: bool  # written by rossgc_mav.flight.arming.ArmingArbiter only
+    closed: bool  # the simulator closed the link (a TCP stream's end): nothing more will come
     decoder: LinkDecoder
 
     def poll(self, timeout_s: float) -> list[Received]: ...

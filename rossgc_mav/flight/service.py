@@ -2,7 +2,10 @@
 link (rossgc_mav.flight.ports.SimulatorLink: Px4Link, ArduPilotJsonLink).
 
 One control step per received HIL_SENSOR (lockstep: the simulator advances on our answer; in
-real time, samples that queued up behind a slow step feed the estimator, the newest is answered),
+real time, samples that queued up behind a slow step feed the estimator, the newest is answered);
+in lockstep a sample the link dropped (implausible, mistimed) is answered too, with the last safe
+command (motors off while disarmed, else the last command sent), counted and logged: a lockstep
+simulator left without an answer waits forever.
 heartbeats, STATUSTEXT for events, the state stream request when the source is "state".
 :meth:`FlightService.run` is made of four pieces: receive (poll, drop events), step (decide, send,
 then the loop's after-send work: the timed window is HIL_SENSOR decoded -> actuator sent),
@@ -19,6 +22,7 @@ from typing import Callable
 
 import numpy as np
 
+from rossgc_mav.core.actuators import N_CHANNELS
 from rossgc_mav.core.geodetic import GeoOrigin
 from rossgc_mav.flight.arming import ArmingArbiter
 from rossgc_mav.flight.loop import ControlLoop
@@ -45,13 +49,14 @@ class ServiceSummary:
     link_drops: dict = field(default_factory=dict)
     estimator_rejections: int = 0
     resent_actuators: int = 0
+    answered_drops: int = 0  # dropped sensor samples answered with the last safe command (lockstep)
     overruns: int = 0  # HIL_SENSOR samples that arrived while an earlier one was still unanswered
     step_p50_us: float = math.nan  # HIL_SENSOR decoded -> actuator sent, wall clock [us]
     step_p99_us: float = math.nan
     step_max_us: float = math.nan
     late_steps: int = 0  # steps (HIL_SENSOR decoded -> actuator sent) longer than the sensor period
     stepping_wall_s: float = 0.0  # wall time from the first control step to the last (no start-up)
-    stopped_by: str = ""  # "duration" | "condition" | "wall timeout" | "stop" | "link silent"
+    stopped_by: str = ""  # "duration" | "condition" | "wall timeout" | "stop" | "link silent" | "link closed"
 
 
 class FlightService:
@@ -76,25 +81,29 @@ class FlightService:
         self.state_rate_hz, self.link_timeout_s = state_rate_hz, link_timeout_s
         self.resent = 0
         self.overruns = 0
+        self.answered_drops = 0
+        self._last_controls = np.zeros(N_CHANNELS)  # the last command sent (16 channels in [0, 1])
         self._seen_drops: set[str] = set()
+        self._answer_announced = False
         self._state_requested_at: float | None = None
 
     def run(self, duration_s: float | None = None, *, wall_timeout_s: float | None = None,
             stop: threading.Event | None = None, until: Callable[[StepRecord], bool] | None = None) -> ServiceSummary:
-        """Fly until duration_s [s] of sensor time, wall_timeout_s [s], ``stop``, link silence, or
-        ``until(step_record)`` returns True."""
+        """Fly until duration_s [s] of sensor time, wall_timeout_s [s], ``stop``, link silence, the
+        simulator closing the link, or ``until(step_record)`` returns True."""
         policy = StopPolicy(duration_s, wall_timeout_s, self.link_timeout_s, stop, until)
         stats = StepStats()
-        self._seen_drops, self._state_requested_at = set(), None
+        self._seen_drops, self._state_requested_at, self._answer_announced = set(), None, False
         gc.freeze()  # the startup heap (numpy, scipy, pymavlink) is never garbage: keep the GC off it
         self.arming.request(True)
         self.link.send_heartbeat()
-        while not (stopped_by := policy.before_poll()):
+        while not (stopped_by := policy.before_poll() or ("link closed" if self.link.closed else "")):
             if stopped_by := self._consume(self._receive(stats.t_last, policy), stats, policy):
                 break
-        if stopped_by == "link silent":
-            self.loop.event(stats.t_last or 0.0, f"no message from the simulator for {self.link_timeout_s:g} s",
-                            SEVERITY_WARNING)
+        lost = {"link silent": f"no message from the simulator for {self.link_timeout_s:g} s",
+                "link closed": "the simulator closed the link"}.get(stopped_by)
+        if lost:
+            self.loop.event(stats.t_last or 0.0, lost, SEVERITY_WARNING)
         self.arming.request(False)
         self.link.send_heartbeat()  # disarmed: the simulator zeroes the motors
         return self._summary(stats, stopped_by)
@@ -123,6 +132,10 @@ class FlightService:
                 self.link.resend_actuators()
                 self.resent += 1
                 continue
+            if r.kind == "dropped_imu":  # real time: nobody waits for it
+                if self.link.lockstep:
+                    self._answer_dropped(r.sample_t_s, stats.t_last or 0.0)
+                continue
             if self.on_home is not None and self.link.decoder.home is not None:
                 self.on_home(self.link.decoder.home)
                 self.on_home = None
@@ -135,6 +148,15 @@ class FlightService:
                     return why
         return ""
 
+    def _answer_dropped(self, sample_t_s: float, t_last: float) -> None:
+        """Answer a dropped sample (its time sample_t_s [s]) with the last safe command; the first of
+        a run is an event at t_last [s], the latest control step's time."""
+        self.link.send_actuators(sample_t_s, self._last_controls if self.link.armed else np.zeros(N_CHANNELS))
+        self.answered_drops += 1
+        if not self._answer_announced:
+            self._answer_announced = True
+            self.loop.event(t_last, "answering dropped sensor samples with the last safe command", SEVERITY_WARNING)
+
     # --- step --------------------------------------------------------------------------------
     def _step(self, t_s: float, stats: StepStats) -> StepRecord:
         """Decide and send the actuator command for the sample at t_s [s] (the timed window), then
@@ -146,6 +168,7 @@ class FlightService:
         rec = self.loop.decide(t_s)
         self.link.send_actuators(t_s, rec.control.controls)
         window_ns = time.perf_counter_ns() - c0
+        self._last_controls = rec.control.controls
         # the simulator is already stepping; GCS commands read here take effect at the next step
         self.loop.after_send(rec)
         stats.end(t_s, window_ns)
@@ -162,6 +185,7 @@ class FlightService:
                               certified_fraction=loop.certified_fraction, final_mode=mon.mode,
                               link_drops=dict(self.link.decoder.drops),
                               estimator_rejections=loop.estimator.counters.rejected, resent_actuators=self.resent,
+                              answered_drops=self.answered_drops,
                               overruns=self.overruns, stopped_by=stopped_by, **stats.timing())
 
 

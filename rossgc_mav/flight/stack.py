@@ -1,7 +1,7 @@
 """The composition root of the flight stack: the one place that puts a checked
 :class:`~rossgc_mav.artifacts.flight_setup.FlightSetup` together with a simulator link and a
-reference into a flying service - controller, estimator, arming arbiter, failsafe supervisor, GCS
-reference, :class:`~rossgc_mav.flight.loop.ControlLoop` and
+reference into a flying service - controller, estimator, arming arbiter, land and crash detectors,
+failsafe supervisor, GCS reference, :class:`~rossgc_mav.flight.loop.ControlLoop` and
 :class:`~rossgc_mav.flight.service.FlightService`. rossgc serve, rossgc fly, tools/soak.py,
 tools/bench_loop.py and the service tests all build through :func:`build_stack`.
 
@@ -19,9 +19,11 @@ from rossgc_mav.artifacts.flight_setup import FlightSetup
 from rossgc_mav.core.geodetic import GeoOrigin
 from rossgc_mav.flight.arming import ArmingArbiter
 from rossgc_mav.flight.controller import Controller
+from rossgc_mav.flight.crash_detector import CrashDetector
 from rossgc_mav.flight.estimation.estimators import make_estimator
 from rossgc_mav.flight.failsafe.policy import FailsafeConfig
 from rossgc_mav.flight.failsafe.supervisor import FailsafeSupervisor
+from rossgc_mav.flight.land_detector import LandDetector, LandDetectorConfig
 from rossgc_mav.flight.log.flightlog import FlightLog
 from rossgc_mav.flight.loop import ControlLoop
 from rossgc_mav.flight.ports import Estimator, GcsReference, Reference, SimulatorLink
@@ -46,7 +48,8 @@ class FlightStack:
 
 def build_stack(setup: FlightSetup, link: SimulatorLink | None, reference: Reference | None = None, *,
                 gcs: Callable[[ArmingArbiter], GcsReference] | None = None, source: str = "sensors",
-                mag_declination_rad: float | None = 0.0, failsafe: FailsafeConfig | None = None,
+                mag_declination_rad: float | None = 0.0, gps_delay_s: float = 0.0,
+                failsafe: FailsafeConfig | None = None,
                 log: FlightLog | None = None, log_raw: bool = False, truth: Callable[[], np.ndarray] | None = None,
                 keep_history: bool = False, announce: Callable[[str, int], None] | None = None,
                 on_home: Callable[[GeoOrigin, Estimator], None] | None = None,
@@ -58,12 +61,14 @@ def build_stack(setup: FlightSetup, link: SimulatorLink | None, reference: Refer
     setup : vehicle, model, nominal gain K (4, 12), certificate (P, c) and policy; flies PD+NN under
         the monitor with a policy, PD only without (``dataclasses.replace(setup, policy=None)``).
     link : the simulator link, or None for a loop alone (``loop.step`` on recorded measurements:
-        no service, arming, failsafe or GCS).
+        no service, arming, land or crash detection, failsafe or GCS).
     reference : what to fly (a PathReference); exactly one of ``reference`` and ``gcs``.
     gcs : GCS mode: arming arbiter -> the GCS reference (gcs.reference.CommandedReference). It is
-        the loop's reference, its after-send work and the failsafe's commander.
+        the loop's reference, its after-send work, the failsafe's commander, and it gets the land
+        detection (``on_landing``) as the failsafe does.
     source : estimator, a key of estimation.estimators.ESTIMATORS ("sensors" or "state").
     mag_declination_rad : magnetic declination [rad] for the INS EKF; None: set by ``on_home``.
+    gps_delay_s : how long before its time stamp a GPS fix was measured [s] (both estimators).
     failsafe : the failsafe's config; None: no failsafe.
     log, log_raw, truth, keep_history, announce : as ControlLoop (announce: (text, MAV_SEVERITY)).
     on_home : (home, estimator) -> None, once the link knows its geodetic home (FlightService).
@@ -76,12 +81,15 @@ def build_stack(setup: FlightSetup, link: SimulatorLink | None, reference: Refer
     arming = None if link is None else ArmingArbiter(link)
     commanded = None if gcs is None else gcs(arming)
     estimator = make_estimator(source, gravity_m_s2=setup.vehicle.gravity_m_s2,
-                               mag_declination_rad=mag_declination_rad)
+                               mag_declination_rad=mag_declination_rad, gps_delay_s=gps_delay_s)
     supervisor = None if failsafe is None else FailsafeSupervisor(arming, commanded=commanded, config=failsafe)
+    land = None if link is None else LandDetector(LandDetectorConfig(float(setup.model.hover_thrust.sum())))
     loop = ControlLoop(Controller(setup.model, setup.K, setup.policy), estimator,
                        reference if commanded is None else commanded, certificate=setup.certificate, log=log,
                        log_raw=log_raw, truth=truth, keep_history=keep_history, announce=announce,
-                       failsafe=supervisor, after_send=() if commanded is None else (commanded,))
+                       failsafe=supervisor, after_send=() if commanded is None else (commanded,), arming=arming,
+                       land_detector=land, crash_detector=None if link is None else CrashDetector(),
+                       on_landing=tuple(x.on_landing for x in (supervisor, commanded) if x is not None))
     service = None
     if link is not None:
         home_hook = None if on_home is None else (lambda home: on_home(home, estimator))

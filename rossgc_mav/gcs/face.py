@@ -15,7 +15,7 @@ and to every peer that has sent to it; replies go back to the asker.
 
 Per control step the owner calls, in this order:
     commands = face.poll()                    # decoded commander commands (rossgc_mav.flight.commander)
-    out = commander.update(t, CommanderInputs(..., commands=commands))
+    out = commander.update(t, CommanderInputs(..., commands=commands, landing=...))
     face.answer(out.verdicts)                 # COMMAND_ACK / PARAM_VALUE / STATUSTEXT reasons
     for text in out.events: face.announce(text)
     face.publish(Telemetry.from_commander(out, state, ...))   # rate-limited streams

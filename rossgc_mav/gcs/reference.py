@@ -3,18 +3,25 @@ MAVProxy) arm, take off, land, fly setpoints and missions, and the control loop 
 
 A control step has two halves (rossgc_mav.flight.ports: Reference, AfterSend):
 - :meth:`CommandedReference.sample_for`, inside the timed sensor -> actuator window: the commander
-  (rossgc_mav/flight/commander.py, pure) runs on the loop's estimate with the commands received after
-  the previous step, asks the arming arbiter for its armed state, and returns its reference;
+  (rossgc_mav/flight/commander.py, pure) runs on the loop's estimate and land detection
+  (:meth:`CommandedReference.on_landing`, given by the loop before) with the commands received after
+  the previous step and the failsafe's, asks the arming arbiter for its armed state, and returns its
+  reference. When the arbiter has disarmed the link under an armed commander (a crash cut), the
+  commander is disarmed too (a forced Disarm among the failsafe's commands);
 - :meth:`CommandedReference.after_send`, once the actuator command is out: the socket work of the
   GCS face (rossgc_mav/gcs/face.py) - answers to those commands, announcements, telemetry, and the
   poll for new commands. A command therefore takes effect at the step after it was received.
+
+Telemetry's estimator health is the estimate's own while armed; disarmed, it also needs the
+commander's convergence check (so that a ground station's "armable" means arming is accepted).
 """
 from __future__ import annotations
 
 import numpy as np
 
 from rossgc_mav.flight.arming import ArmingArbiter
-from rossgc_mav.flight.commander import Commander, CommanderConfig, CommanderInputs, CommanderOutput
+from rossgc_mav.flight.commander import Commander, CommanderConfig, CommanderInputs, CommanderOutput, Disarm
+from rossgc_mav.flight.land_detector import LandDetection
 from rossgc_mav.gcs.face import GcsFace
 from rossgc_mav.gcs.telemetry import Telemetry
 from rossgc_mav.flight.messages import Estimate, ReferenceSample, StepRecord
@@ -41,7 +48,8 @@ class CommandedReference:
         self.last: CommanderOutput | None = None  # the commander's output of the last step
         self._received: tuple = ()  # commands of the face's last poll, for the next step
         self._injected: list = []  # commands from the failsafe, given to the commander next step
-        self._unsent: tuple[CommanderOutput, Estimate, int] | None = None  # a step whose answers are due
+        self._landing = LandDetection.on_ground(0.0)  # until the loop's first: landed, as disarmed
+        self._unsent: tuple[CommanderOutput, Estimate, np.ndarray] | None = None  # a step whose answers are due
 
     def sample_for(self, t_s: float, est: Estimate) -> ReferenceSample:
         """The commander's reference (12,) for the loop's Estimate at t_s [s] (state, health and
@@ -49,23 +57,27 @@ class CommandedReference:
         state = _finite_state(est)
         received, self._received = self._received, ()
         injected, self._injected = tuple(self._injected), []
-        out = self.commander.update(t_s, CommanderInputs(state, est.healthy, self.certificate_ok,
-                                                         received + injected))
+        if self.armed and not self.arming.armed:  # the arbiter cut the motors (a crash)
+            injected += (Disarm(force=True),)
+        std = np.sqrt(np.maximum(est.cov_diag, 0.0))
+        out = self.commander.update(t_s, CommanderInputs(state, est.healthy, self.certificate_ok, received,
+                                                         failsafe=injected, state_std=std, landing=self._landing))
         self.arming.request(out.armed)
-        self.last, self._unsent = out, (out, est, len(received))
+        self.last, self._unsent = out, (out, est, std)
         return ReferenceSample(t_s, np.asarray(out.reference, dtype=float), 0.0, False)
 
     def after_send(self, rec: StepRecord) -> None:
         """The face's socket work, off the sensor -> actuator window: answer the step's commands,
         announce its events, publish telemetry, then poll for the commands of the next step."""
         if self._unsent is not None:
-            out, est, n_received = self._unsent
+            out, est, std = self._unsent
             self._unsent = None
-            self.face.answer(out.verdicts[:n_received])  # the failsafe's own commands get no ACK
+            self.face.answer(out.verdicts)  # (the failsafe's own commands get no verdict, no ACK)
             for e in out.events:
                 self.face.announce(e)
-            self.face.publish(Telemetry.from_commander(out, _finite_state(est), est.healthy, self.certificate_ok,
-                                                       state_std=np.sqrt(np.maximum(est.cov_diag, 0.0))))
+            healthy = est.healthy and (out.armed or out.estimate_converged)
+            self.face.publish(Telemetry.from_commander(out, _finite_state(est), healthy, self.certificate_ok,
+                                                       state_std=std))
         self._received = self.face.poll()  # (the face drops, and counts, commands never answered)
 
     @property
@@ -81,8 +93,13 @@ class CommandedReference:
     def landed(self) -> bool:
         return self.last is None or self.last.landed_state == "ON_GROUND"
 
+    def on_landing(self, detection: LandDetection) -> None:
+        """The land detection of the coming step (the loop's, before :meth:`sample_for`)."""
+        self._landing = detection
+
     def inject(self, command) -> None:
-        """Give the commander a command of the service's own (the failsafe's Hold/Land/RTL/Disarm)."""
+        """Give the commander a command of the service's own (the failsafe's Pause, Resume, Hold, Land,
+        RTL, Disarm): it goes in the commander's failsafe commands of the next step, unanswered."""
         self._injected.append(command)
 
     def close(self) -> None:

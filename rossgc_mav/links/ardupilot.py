@@ -12,7 +12,10 @@ In: the backend's reply to the packet's source address, one JSON object per line
 ``quaternion`` [w, x, y, z] (body FRD -> NED; preferred) or ``attitude`` [roll, pitch, yaw rad].
 Each reply becomes two :class:`~rossgc_mav.px4_link.Received`: a full "state" measurement (for
 the state-message KF, source "state") and then an "imu" sample, whose arrival the FlightService
-answers with the next control step; a reply with an already seen timestamp is "duplicate_imu".
+answers with the next control step; a reply with an already seen timestamp is "duplicate_imu", an
+out-of-range or mistimed one "dropped_imu" (answered all the same: the backend waits for a frame).
+The backend sends no HIL_SENSOR-style sensor stream (no magnetometer, barometer or GPS), so only
+the state estimator (source "state") can fly it.
 
 Lockstep like ArduPilot: the backend steps only on a new frame_count; with no reply for
 ``resend_s`` (1 s, as ArduPilot does) the last packet is sent again with the same frame_count.
@@ -120,20 +123,16 @@ class JsonDecoder(Decoder):
             q = quat_from_euler(*_vector(obj, "attitude", 3))
         else:
             raise ValueError("neither 'quaternion' nor 'attitude'")
+        t, msg = float(t), JsonReply(obj)
         if np.abs(accel).max() > MAX_ACCEL_M_S2 or np.abs(gyro).max() > MAX_GYRO_RAD_S:
-            self.count("JSON: IMU out of range")
-            return []
+            return [self._drop_sample("JSON: IMU out of range", t, msg)]
         if np.abs(pos).max() > MAX_RANGE_M:
-            self.count("JSON: position out of range")
-            return []
-        t = float(t)
+            return [self._drop_sample("JSON: position out of range", t, msg)]
         why = self._time_ok("imu", t)
         if why == "duplicate":  # the backend answered a resent frame again
-            return [Received("duplicate_imu", None, JsonReply(obj))]
+            return [Received("duplicate_imu", None, msg)]
         if why:
-            self.count(f"JSON: time {why}")
-            return []
-        msg = JsonReply(obj)
+            return [self._drop_sample(f"JSON: time {why}", t, msg)]
         out = []
         state = self._state("JSON", t, FLIP * pos, q, vel, gyro, msg)
         if state.kind == "state":  # state first: the control step runs on the imu sample after it
@@ -152,19 +151,22 @@ class ArduPilotJsonLink:
     frame_rate_hz : written into every packet: the backend steps 1 / frame_rate_hz [s] per frame,
         so it should be the control rate (one packet per control step).
     resend_s : resend the unanswered packet after this many wall-clock seconds.
+    bind : local address of the socket (loopback by default; "0.0.0.0" or an interface's address
+        for a backend on another machine).
     """
 
     lockstep = True  # the backend steps once per new frame: answer every reply
+    closed = False  # UDP: the backend cannot close the link
 
     def __init__(self, addr: tuple[str, int] = ("127.0.0.1", DEFAULT_PORT), *, frame_rate_hz: int = 250,
-                 resend_s: float = RESEND_S):
+                 resend_s: float = RESEND_S, bind: str = "127.0.0.1"):
         if not 0 < frame_rate_hz <= 0xFFFF:
             raise ValueError(f"frame rate must be 1..65535 Hz, found {frame_rate_hz}")
         self.addr = addr
         self.frame_rate_hz = int(frame_rate_hz)
         self.resend_s = resend_s
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1" if addr[0] in ("127.0.0.1", "localhost") else "", 0))
+        self.sock.bind((bind, 0))
         self.sock.setblocking(False)
         self.decoder = JsonDecoder()
         self.armed = False

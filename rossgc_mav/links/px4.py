@@ -13,6 +13,23 @@ Nothing here assumes the simulator is ours: motor channels and thrust curve come
 file, the geodetic origin (home) is the first valid fix unless given. Malformed, non-finite,
 out-of-range or time-reversed messages are counted in ``Decoder.drops`` and dropped (a stream
 that restarted is followed after TIME_RESYNC_N samples; a single forged jump ahead is ignored).
+A dropped HIL_SENSOR is still handed on, as kind "dropped_imu" with its time: a lockstep
+simulator waits for an answer to every sample (the FlightService gives it one).
+
+HIL_STATE_QUATERNION ``alt`` [mm]: AMSL in the MAVLink definition, but jMAVSim sends its local NED
+z there. ``state_alt`` says which: "amsl", "ned-z-mm" (altitude AMSL = home altitude - alt, the home
+being the simulator's origin: the first fix or --home; a state message waits for a home), or
+"auto" (default): decided once, at the first state message that tells them apart, against R = the
+latest HIL_GPS altitude, else the home altitude: "amsl" when |alt - R| <= STATE_ALT_TOL_M and
+"ned-z-mm" when |home altitude - alt - R| <= STATE_ALT_TOL_M, if exactly one holds (on the ground at
+the origin: alt near R, or alt near 0 while R is hundreds of metres AMSL). Until then, and with no
+home (or fix) yet, state messages are dropped and counted ("alt convention undecided"); a site
+within STATE_ALT_TOL_M of sea level cannot be told apart on the ground: give it explicitly.
+
+Sockets: "udpout:" binds ``bind`` (loopback by default; pymavlink would leave the port to its
+first send, on every interface), "udpin:" binds the address it names, "tcp:" is a client (it
+listens on nothing). The simulator closing a TCP link sets ``Px4Link.closed`` (no reconnect
+attempts: they would block the loop for seconds).
 
 Geodetic -> local: rossgc_mav/geodetic.py (tangent plane at home).
 """
@@ -33,7 +50,8 @@ from rossgc_mav.links.plausibility import ALT_RANGE_M, MAX_ACCEL_M_S2, MAX_GYRO_
 from rossgc_mav.links.polling import wait_readable
 from rossgc_mav.core.vehicle import N_STATE
 
-__all__ = ["Decoder", "Px4Link", "Received", "MAV_MODE_FLAG_SAFETY_ARMED", "MAV_MODE_FLAG_HIL_ENABLED"]
+__all__ = ["Decoder", "Px4Link", "Received", "MAV_MODE_FLAG_SAFETY_ARMED", "MAV_MODE_FLAG_HIL_ENABLED",
+           "STATE_ALT_MODES", "STATE_ALT_TOL_M"]
 
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_MODE_FLAG_HIL_ENABLED = 32
@@ -51,6 +69,8 @@ TIME_JUMP_S = 1.0  # a forward jump larger than this needs a confirming sample
 TIME_RESYNC_N = 10  # consecutive samples that make a step back in time a new timeline
 # HIL_SENSOR.fields_updated bits
 _MAG_BITS, _PRESSURE_ALT_BIT = 0x1C0, 1 << 11
+STATE_ALT_MODES = ("auto", "amsl", "ned-z-mm")  # what HIL_STATE_QUATERNION.alt holds (module docstring)
+STATE_ALT_TOL_M = 10.0  # "auto": how close [m] a reading must match one convention (and not the other)
 
 # noise assumed for state messages that carry none [pos m, angle rad, vel m/s, rate rad/s]
 _STATE_STD = np.repeat([0.02, 0.005, 0.02, 0.005], 3)
@@ -58,11 +78,12 @@ _STATE_STD = np.repeat([0.02, 0.005, 0.02, 0.005], 3)
 
 @dataclass(frozen=True)
 class Received:
-    """One decoded message: kind "imu" | "gps" | "state" | "duplicate_imu" | "other"."""
+    """One decoded message: kind "imu" | "gps" | "state" | "duplicate_imu" | "dropped_imu" | "other"."""
 
     kind: str
     data: ImuMeasurement | GpsMeasurement | StateMeasurement | None
     msg: object  # the pymavlink message (for raw logging)
+    sample_t_s: float = 0.0  # "dropped_imu": the sample's time [s], which its answer carries
 
 
 def _finite(*xs) -> bool:
@@ -70,10 +91,15 @@ def _finite(*xs) -> bool:
 
 
 class Decoder:
-    """MAVLink message -> paper-frame measurement. Pure (no sockets); counts every drop."""
+    """MAVLink message -> paper-frame measurement. Pure (no sockets); counts every drop.
+    ``state_alt``: one of STATE_ALT_MODES; "auto" becomes the detected one (module docstring)."""
 
-    def __init__(self, home: GeoOrigin | None = None):
+    def __init__(self, home: GeoOrigin | None = None, state_alt: str = "auto"):
+        if state_alt not in STATE_ALT_MODES:
+            raise ValueError(f"state_alt must be one of {', '.join(STATE_ALT_MODES)}, found {state_alt!r}")
         self.home = home
+        self.state_alt = state_alt
+        self._gps_alt_m: float | None = None  # altitude AMSL of the latest HIL_GPS fix [m]
         self.drops: dict[str, int] = {}
         self._last_t: dict[str, float] = {}
         self._back: dict[str, tuple[int, float]] = {}  # run of samples behind the last accepted one
@@ -86,6 +112,11 @@ class Decoder:
     def _drop(self, why: str) -> Received:
         self.count(why)
         return Received("dropped", None, None)
+
+    def _drop_sample(self, why: str, t_s: float, msg) -> Received:
+        """Count a dropped sensor sample of time t_s [s] that a lockstep simulator still waits on."""
+        self.count(why)
+        return Received("dropped_imu", None, msg, t_s)
 
     def _time_ok(self, kind: str, t_s: float, allow_equal: bool = False) -> str:
         """"" if t_s moves this stream forward, else why not: "out of range", "duplicate",
@@ -137,14 +168,14 @@ class Decoder:
     def _hil_sensor(self, m) -> Received:
         acc = (m.xacc, m.yacc, m.zacc)
         gyr = (m.xgyro, m.ygyro, m.zgyro)
-        if not _finite(*acc, *gyr) or max(map(abs, acc)) > MAX_ACCEL_M_S2 or max(map(abs, gyr)) > MAX_GYRO_RAD_S:
-            return self._drop("HIL_SENSOR: IMU out of range")
         t = m.time_usec * 1e-6
+        if not _finite(*acc, *gyr) or max(map(abs, acc)) > MAX_ACCEL_M_S2 or max(map(abs, gyr)) > MAX_GYRO_RAD_S:
+            return self._drop_sample("HIL_SENSOR: IMU out of range", t, m)
         why = self._time_ok("imu", t)
         if why == "duplicate":
             return Received("duplicate_imu", None, m)
         if why:
-            return self._drop(f"HIL_SENSOR: time {why}")
+            return self._drop_sample(f"HIL_SENSOR: time {why}", t, m)
         mag = None
         magv = (m.xmag, m.ymag, m.zmag)
         if m.fields_updated & _MAG_BITS and _finite(*magv) and max(map(abs, magv)) <= MAX_MAG_GAUSS:
@@ -157,8 +188,9 @@ class Decoder:
                                               specific_force_m_s2=FLIP * np.array(acc, dtype=float),
                                               mag_gauss=mag, baro_alt_m=baro), m)
 
-    def _geodetic(self, lat_e7: int, lon_e7: int, alt_mm: int):
-        lat, lon, alt = lat_e7 * 1e-7, lon_e7 * 1e-7, alt_mm * 1e-3
+    def _geodetic(self, lat_e7: int, lon_e7: int, alt: float):
+        """Local paper-frame position [m] of lat/lon [1e-7 deg] and alt [m AMSL]; None when out of range."""
+        lat, lon = lat_e7 * 1e-7, lon_e7 * 1e-7
         if not (-90 <= lat <= 90 and -180 <= lon <= 180 and ALT_RANGE_M[0] < alt < ALT_RANGE_M[1]):
             return None
         pos = self._home_for(lat, lon, alt).to_local(lat, lon, alt)
@@ -170,13 +202,14 @@ class Decoder:
         vel = FLIP * np.array([m.vn, m.ve, m.vd], dtype=float) * 0.01
         if np.abs(vel).max() > MAX_SPEED_M_S:
             return self._drop("HIL_GPS: velocity out of range")
-        pos = self._geodetic(m.lat, m.lon, m.alt)
+        pos = self._geodetic(m.lat, m.lon, m.alt * 1e-3)
         if pos is None:
             return self._drop("HIL_GPS: position out of range")
         t = m.time_usec * 1e-6
         why = self._time_ok("gps", t)
         if why:
             return self._drop(f"HIL_GPS: time {why}")
+        self._gps_alt_m = m.alt * 1e-3
         # eph/epv: PX4 reads them as metres * 100 (65535 = unknown); floor 0.1 m
         h = 0.01 * m.eph if 0 < m.eph < 65535 else 1.0
         v = 0.01 * m.epv if 0 < m.epv < 65535 else 2.0
@@ -198,12 +231,29 @@ class Decoder:
         return Received("state", StateMeasurement(t_s=t, index=np.arange(N_STATE), values=values, std=_STATE_STD), m)
 
     def _hil_state_quaternion(self, m) -> Received:
-        pos = self._geodetic(m.lat, m.lon, m.alt)
+        alt = self._state_altitude(m.alt * 1e-3)
+        if alt is None:
+            return self._drop("HIL_STATE_QUATERNION: alt convention undecided (waits for a fix or --state-alt)")
+        pos = self._geodetic(m.lat, m.lon, alt)
         if pos is None:
             return self._drop("HIL_STATE_QUATERNION: position out of range")
         return self._state("HIL_STATE_QUATERNION", m.time_usec * 1e-6, pos, m.attitude_quaternion,
                            np.array([m.vx, m.vy, m.vz], dtype=float) * 0.01,
                            (m.rollspeed, m.pitchspeed, m.yawspeed), m)
+
+    def _state_altitude(self, alt_m: float) -> float | None:
+        """Altitude AMSL [m] of HIL_STATE_QUATERNION.alt read as alt_m [m] under ``state_alt``
+        ("auto" decided here when it can be); None while undecided or, for "ned-z-mm", without a home."""
+        if self.state_alt == "auto" and self.home is not None:
+            ref = self.home.alt_m if self._gps_alt_m is None else self._gps_alt_m
+            amsl = abs(alt_m - ref) <= STATE_ALT_TOL_M
+            if amsl != (abs(self.home.alt_m - alt_m - ref) <= STATE_ALT_TOL_M):
+                self.state_alt = "amsl" if amsl else "ned-z-mm"
+        if self.state_alt == "amsl":
+            return alt_m
+        if self.state_alt == "ned-z-mm" and self.home is not None:
+            return self.home.alt_m - alt_m
+        return None
 
     def _odometry(self, m) -> Received:
         if m.frame_id != _MAV_FRAME_LOCAL_NED or m.child_frame_id != _MAV_FRAME_BODY_FRD:
@@ -261,22 +311,29 @@ class Px4Link:
     url : pymavlink connection string, e.g. "udpout:127.0.0.1:14560" (the simulator binds 14560).
     lockstep : set bit 0 of HIL_ACTUATOR_CONTROLS.flags.
     home : geodetic origin; None = the first valid fix.
+    state_alt : what HIL_STATE_QUATERNION.alt holds, one of STATE_ALT_MODES (module docstring).
+    bind : local address of a "udpout:" socket (module docstring: Sockets).
     spin_s : busy-poll window [s] of ``poll`` (rossgc_mav/polling.py): only for a simulator in
         another process, where it saves the CPU wake-up on every lockstep hand-off.
     """
 
-    def __init__(self, url: str, *, lockstep: bool = True, home: GeoOrigin | None = None, system_id: int = 1,
-                 component_id: int = 1, spin_s: float = 0.0):
+    def __init__(self, url: str, *, lockstep: bool = True, home: GeoOrigin | None = None, state_alt: str = "auto",
+                 bind: str = "127.0.0.1", system_id: int = 1, component_id: int = 1, spin_s: float = 0.0):
         os.environ.setdefault("MAVLINK20", "1")  # the simulator protocol needs MAVLink 2 (ODOMETRY, v2 peers)
         from pymavlink import mavutil  # imported here: the env var selects the wire protocol
 
         self.url = url
+        self.decoder = Decoder(home, state_alt)
         self.conn = mavutil.mavlink_connection(url, source_system=system_id, source_component=component_id,
-                                               dialect="common", autoreconnect=True)
+                                               dialect="common")
         self.conn.robust_parsing = True
         self._udp = isinstance(self.conn, mavutil.mavudp)
+        self.closed = False  # the simulator closed the (TCP) link
+        if self._udp and not self.conn.udp_server:
+            self.conn.port.bind((bind, 0))
+        elif isinstance(self.conn, mavutil.mavtcp):  # pymavlink would print and try to reconnect
+            self.conn.handle_eof = self.conn.handle_disconnect = self._peer_closed
         self._parser = _datagram_parser()
-        self.decoder = Decoder(home)
         self.lockstep = lockstep
         self.spin_s = spin_s
         self.armed = False
@@ -287,9 +344,9 @@ class Px4Link:
 
     # --- receiving ---------------------------------------------------------------------------
     def poll(self, timeout_s: float) -> list[Received]:
-        """Wait up to timeout_s [s] for traffic, then decode everything queued."""
+        """Wait up to timeout_s [s] for traffic, then decode everything queued ([] once closed)."""
         out = []
-        if not wait_readable([self.conn.fd], timeout_s, self.spin_s):
+        if self.closed or not wait_readable([self.conn.fd], timeout_s, self.spin_s):
             return out
         for msg in self._datagram_messages() if self._udp else self._stream_messages():
             r = self.decoder.decode(msg)
@@ -319,7 +376,7 @@ class Px4Link:
             yield from good
 
     def _stream_messages(self):
-        while True:
+        while not self.closed:
             try:
                 msg = self.conn.recv_msg()
             except (OSError, ValueError, TypeError) as e:
@@ -328,6 +385,10 @@ class Px4Link:
             if msg is None:
                 return
             yield msg
+
+    def _peer_closed(self) -> None:
+        """pymavlink's TCP end-of-stream / reset hook: the simulator went away."""
+        self.closed = True
 
     # --- sending -----------------------------------------------------------------------------
     def heartbeat_if_due(self, sim_time_s: float | None) -> None:

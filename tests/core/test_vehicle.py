@@ -1,7 +1,7 @@
 import pytest
 
 from rossgc_mav.core.paths import DEFAULT_VEHICLE
-from rossgc_mav.core.vehicle import VehicleError, parse_vehicle
+from rossgc_mav.core.vehicle import Vehicle, VehicleError, parse_vehicle
 
 RAW = DEFAULT_VEHICLE.read_text()
 
@@ -30,3 +30,33 @@ def test_bad_field_is_named(old, new, field):
 def test_not_toml():
     with pytest.raises(VehicleError, match="bad.toml: not valid TOML"):
         parse_vehicle(b"mass = [", "bad.toml")
+
+
+def test_timing_defaults_when_the_table_is_absent(vehicle):
+    assert "[timing]" not in RAW
+    assert vehicle.control_period_s == 0.004 and vehicle.actuation_delay_periods == 2
+
+
+def test_timing_table_is_read():
+    v = parse_vehicle((RAW + "\n[timing]\ncontrol_period_s = 0.008\nactuation_delay_periods = 0\n").encode())
+    assert v.control_period_s == 0.008 and v.actuation_delay_periods == 0
+    v = parse_vehicle((RAW + "\n[timing]\nactuation_delay_periods = 3\n").encode())
+    assert v.control_period_s == 0.004 and v.actuation_delay_periods == 3
+
+
+@pytest.mark.parametrize("table, field", [
+    ("control_period_s = 0", "timing.control_period_s"),
+    ('control_period_s = "fast"', "timing.control_period_s"),
+    ("actuation_delay_periods = -1", "timing.actuation_delay_periods"),
+    ("actuation_delay_periods = 1.5", "timing.actuation_delay_periods"),
+    ("actuation_delay_periods = true", "timing.actuation_delay_periods"),
+])
+def test_bad_timing_field_is_named(table, field):
+    with pytest.raises(VehicleError, match=f"bad.toml: {field}"):
+        parse_vehicle((RAW + f"\n[timing]\n{table}\n").encode(), "bad.toml")
+
+
+def test_certificate_vehicles_without_timing_still_load(vehicle):
+    d = vehicle.to_dict()
+    del d["control_period_s"], d["actuation_delay_periods"]
+    assert Vehicle.from_dict(d) == vehicle

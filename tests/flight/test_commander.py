@@ -1,7 +1,9 @@
 """Commander state machine with a fake clock (no sockets, no sleeps).
 
-``Flight`` closes the loop with a perfect-tracking plant (the next state is the reference) or
-lets the test dictate the state, so mode logic is tested apart from the dynamics."""
+``Flight`` closes the loop with a perfect-tracking plant (the next state is the reference, stopped
+by the ground at z = 0) or lets the test dictate the state, so mode logic is tested apart from the
+dynamics. Its land detection is instant: landed exactly while on the ground (z <= 0), unless the
+test dictates it (``Flight.landed``)."""
 from __future__ import annotations
 
 import numpy as np
@@ -9,37 +11,47 @@ import pytest
 
 from rossgc_mav.flight.commander import (
     Arm, Commander, CommanderConfig, CommanderInputs, Disarm, Goto, Hold, Land, MissionCleared, MissionUploaded,
-    ReturnToLaunch, SetMode, SetParam, Setpoint, Takeoff,
+    Pause, Resume, ReturnToLaunch, SetMode, SetParam, Setpoint, Takeoff,
 )
+from rossgc_mav.flight.land_detector import LandDetection
 
 DT = 0.02
 
 
 class Flight:
-    def __init__(self, config=None, healthy=True, cert=True):
+    def __init__(self, config=None, healthy=True, cert=True, std=None):
         self.c = Commander(config)
         self.t, self.s = 0.0, np.zeros(12)
-        self.healthy, self.cert = healthy, cert
+        self.healthy, self.cert, self.std = healthy, cert, std
+        self.landed: bool | None = None  # None: on the ground (z <= 0); else as dictated
         self.events: list[str] = []
-        self.out = self.step()
+        self.out = None
+        self.fly(self.c.config.arm_converged_s + DT)  # the estimate converges (when healthy)
 
-    def step(self, *commands, state=None):
+    def step(self, *commands, state=None, failsafe=()):
         if state is not None:
             self.s = np.asarray(state, float)
-        out = self.c.update(self.t, CommanderInputs(self.s, self.healthy, self.cert, tuple(commands)))
+        ground = bool(self.s[2] <= 0.0) if self.landed is None else self.landed
+        descending = self.out is not None and self.out.reference[8] < -0.05
+        out = self.c.update(self.t, CommanderInputs(self.s, self.healthy, self.cert, tuple(commands),
+                                                    failsafe=tuple(failsafe), state_std=self.std,
+                                                    landing=LandDetection(self.t, ground, ground, ground, descending)))
         self.events += out.events
         self.out = out
         self.t += DT
         return out
 
     def fly(self, seconds, track=True):
-        """Advance with perfect tracking: the state becomes the reference (position, velocity)."""
+        """Advance with perfect tracking: the state becomes the reference (position, velocity),
+        level and still on the ground at z = 0."""
         outs = []
         for _ in range(int(round(seconds / DT))):
             out = self.step()
             outs.append(out)
             if track and out.armed:
                 self.s = out.reference.copy()
+                if self.s[2] <= 0.0:
+                    self.s = np.array([self.s[0], self.s[1], 0, 0, 0, self.s[5], 0, 0, 0, 0, 0, 0])
         return outs
 
     def verdict(self, command):
@@ -55,7 +67,7 @@ class Flight:
 def test_arming_needs_healthy_estimator_and_valid_certificate():
     f = Flight(healthy=False)
     v = f.verdict(Arm())
-    assert not v.accepted and "estimator" in v.reason and not f.out.armed
+    assert not v.accepted and "estimator" in v.reason and not f.out.armed and not f.out.estimate_converged
     f = Flight(cert=False)
     v = f.verdict(Arm(force=True))  # forcing does not skip the certificate
     assert not v.accepted and "certificate" in v.reason and not f.out.armed
@@ -118,7 +130,7 @@ def test_takeoff_altitude_parameter_and_range_check():
     assert f.out.reference[2] == pytest.approx(3.5, abs=1e-6)
 
 
-def test_land_descends_at_land_speed_and_disarms_on_ground():
+def test_land_descends_at_land_speed_and_disarms_after_com_disarm_land_on_the_ground():
     cfg = CommanderConfig()
     f = Flight()
     f.airborne(2.0, 8.0)
@@ -127,16 +139,16 @@ def test_land_descends_at_land_speed_and_disarms_on_ground():
     z = np.array([o.reference[2] for o in outs])
     assert outs[-1].mode == "LAND" and outs[-1].landed_state == "LANDING"
     np.testing.assert_allclose(np.diff(z) / DT, -cfg.land_speed_m_s, atol=1e-6)
-    # the vehicle touches down: still, on the ground
-    ground = np.zeros(12)
-    for _ in range(int(cfg.landed_time_s / DT) - 2):
-        f.step(state=ground)
-    assert f.out.armed  # not yet: must be still for landed_time_s
-    f.fly(0.2, track=False)
-    assert not f.out.armed and "landed, disarmed" in f.events and f.out.landed_state == "ON_GROUND"
+    assert all(o.reference[8] == -cfg.land_speed_m_s for o in outs)  # the commanded descent
+    f.fly(2.5)  # touches down (the ground stops the tracking at z = 0): landed
+    assert f.out.armed and f.out.landed_state == "ON_GROUND" and f.out.mode == "LAND"
+    touchdown = f.t
+    f.fly(cfg.disarm_land_s + 0.1)
+    assert not f.out.armed and "landed, disarmed" in f.events
+    assert f.t - touchdown == pytest.approx(cfg.disarm_land_s, abs=0.3)
 
 
-def test_land_reference_ends_below_ground_for_firm_contact():
+def test_land_reference_presses_down_at_most_land_below_m_under_the_estimate():
     cfg = CommanderConfig()
     f = Flight()
     f.airborne(1.0, 6.0)
@@ -144,17 +156,77 @@ def test_land_reference_ends_below_ground_for_firm_contact():
     f.s = np.zeros(12)
     f.s[2] = 0.5  # hovering, never touching down
     f.fly(10.0, track=False)
-    assert f.out.reference[2] == pytest.approx(-cfg.land_below_m)
-    assert f.out.armed and f.out.mode == "LAND"
+    assert f.out.reference[2] == pytest.approx(0.5 - cfg.land_below_m)
+    assert f.out.reference[8] == -cfg.land_speed_m_s
+    assert f.out.armed and f.out.mode == "LAND" and f.out.landed_state == "LANDING"
 
 
-def test_auto_disarm_when_armed_on_the_ground_without_takeoff():
+def test_com_disarm_land_parameter_and_zero_never_disarms():
+    f = Flight()
+    assert f.verdict(SetParam("COM_DISARM_LAND", 0.0)).accepted and f.c.config.disarm_land_s == 0.0
+    f.airborne(1.0, 6.0)
+    f.step(Land())
+    f.fly(20.0)
+    assert f.out.armed and f.out.landed_state == "ON_GROUND"
+    assert not f.verdict(SetParam("COM_DISARM_LAND", 30.0)).accepted
+
+
+def test_landed_state_follows_the_land_detector_and_a_landing_never_bounces_to_in_air():
+    f = Flight()
+    f.airborne(1.0, 6.0)
+    f.step(Land())
+    f.fly(1.0)
+    f.s[2] = 0.0  # on the ground, but the detector is not sure yet
+    f.landed = False
+    assert f.step().landed_state == "LANDING"
+    f.landed = True
+    assert f.step().landed_state == "ON_GROUND"
+    f.landed = False  # an estimate glitch at touchdown (GPS rejected): still landing, never IN_AIR
+    assert f.step().landed_state == "LANDING" and f.out.mode == "LAND"
+
+
+def test_armed_on_the_ground_the_reference_presses_down_until_a_takeoff():
+    cfg = CommanderConfig()
+    f = Flight()
+    f.step(Arm())
+    out = f.fly(1.0)[-1]
+    assert out.mode == "HOLD" and out.landed_state == "ON_GROUND"
+    assert out.reference[8] == -cfg.land_speed_m_s and out.reference[2] == pytest.approx(-cfg.land_below_m)
+    f.step(Takeoff(2.0))
+    climb = f.fly(1.0)
+    assert all(o.reference[8] >= 0 for o in climb) and climb[-1].reference[2] > 0
+
+
+@pytest.mark.parametrize("command", [None, Land()])
+def test_auto_disarm_when_armed_on_the_ground_without_takeoff(command):
     f = Flight(CommanderConfig(auto_disarm_s=2.0))
     f.step(Arm())
+    if command is not None:
+        f.step(command)
     f.fly(1.5, track=False)
     assert f.out.armed
     f.fly(1.0, track=False)
     assert not f.out.armed and any("auto-disarm" in e for e in f.events)
+
+
+def test_arming_waits_for_a_converged_estimate():
+    cfg = CommanderConfig()
+    f = Flight(healthy=False)
+    f.healthy = True
+    v = f.verdict(Arm())  # healthy only now
+    assert not v.accepted and "converging" in v.reason and not f.out.estimate_converged
+    f.fly(cfg.arm_converged_s)
+    assert f.out.estimate_converged and f.verdict(Arm()).accepted
+    big = np.full(12, 0.01)
+    big[0] = 2 * cfg.arm_pos_std_m
+    f = Flight(std=big)
+    v = f.verdict(Arm())
+    assert not v.accepted and "position std" in v.reason and not f.out.estimate_converged
+    f.std = np.full(12, 0.01)
+    assert f.verdict(Arm()).accepted
+    f = Flight()
+    f.s[6] = 1.0
+    assert "moving" in f.verdict(Arm()).reason
 
 
 def test_disarm_in_the_air_needs_force():
@@ -239,7 +311,7 @@ def test_unknown_mode_and_bad_state_are_rejected():
     v = f.verdict(SetMode("ACRO"))
     assert not v.accepted and "ACRO" in v.reason
     with pytest.raises(ValueError, match=r"\(12,\)"):
-        f.c.update(1.0, CommanderInputs(np.zeros(9), True, True))
+        f.c.update(1.0, CommanderInputs(np.zeros(9), True, True, landing=LandDetection.on_ground(1.0)))
 
 
 def test_one_verdict_per_command_in_order():
@@ -255,3 +327,101 @@ def test_velocity_feedforward_can_be_switched_off():
         f.step(Takeoff(2.0))
         vz = max(o.reference[8] for o in f.fly(3.0))
         assert (vz > 0.3) if ff else (vz == 0.0)
+
+
+def test_a_failsafe_pause_holds_and_the_resume_flies_the_takeoff_on_from_where_the_vehicle_is():
+    f = Flight()
+    f.step(Arm())
+    f.step(Takeoff(3.0))
+    f.fly(2.0)
+    z_paused = f.s[2]
+    assert 0.3 < z_paused < 2.7
+    out = f.step(failsafe=[Pause()])
+    assert out.mode == "HOLD" and out.verdicts == ()  # the failsafe's commands get no verdicts
+    held = f.fly(1.0, track=False)
+    assert all(o.reference[2] == pytest.approx(z_paused) for o in held)
+    f.s[2] = z_paused - 0.1  # the vehicle sagged during the stall: resume from where it is
+    out = f.step(failsafe=[Resume()])
+    assert out.mode == "TAKEOFF" and out.reference[2] == pytest.approx(z_paused - 0.1, abs=1e-6)
+    f.fly(10.0)
+    assert f.out.mode == "HOLD" and f.out.reference[2] == pytest.approx(3.0) and "takeoff complete" in f.events
+
+
+def _goto_paused_after(seconds):
+    """In the air at 2 m, flying a goto to (4, 0, 2) m for ``seconds``, then paused by the failsafe."""
+    f = Flight()
+    f.airborne(2.0, 8.0)
+    f.step(Goto((4.0, 0.0, 2.0)))
+    f.fly(seconds)
+    f.step(failsafe=[Pause()])
+    return f
+
+
+def test_a_paused_goto_and_mission_resume_to_their_targets():
+    f = _goto_paused_after(3.0)
+    f.fly(0.5)
+    f.step(failsafe=[Resume()])
+    f.fly(12.0)
+    np.testing.assert_allclose(f.s[0:3], [4.0, 0.0, 2.0], atol=1e-6)
+    wps = ((4.0, 3.0, 2.0), (0.0, 3.0, 2.0), (0.0, 0.0, 2.0))
+    f.step(MissionUploaded(wps, (1, 2, 3)))
+    f.step(SetMode("MISSION"))
+    f.fly(8.0)  # past item 1 (6.6 s), on the way to item 2
+    assert [e for e in f.events if e.startswith("reached")] == ["reached mission item 1"]
+    f.step(failsafe=[Pause()])
+    f.fly(0.5)
+    assert f.out.mode == "HOLD"
+    f.step(failsafe=[Resume()])
+    assert f.out.mode == "MISSION" and f.out.mission_current == 2
+    f.fly(20.0)
+    assert [e for e in f.events if e.startswith("reached")] == [f"reached mission item {k}" for k in (1, 2, 3)]
+    assert "mission finished" in f.events
+    np.testing.assert_allclose(f.s[0:3], wps[-1], atol=1e-6)
+
+
+def test_a_paused_return_resumes_and_lands():
+    f = Flight()
+    f.airborne(2.0, 8.0)
+    f.step(Goto((5.0, 0.0, 2.0)))
+    f.fly(12.0)
+    f.step(ReturnToLaunch())
+    f.fly(3.0)
+    f.step(failsafe=[Pause()])
+    f.fly(0.3)
+    f.step(failsafe=[Resume()])
+    assert f.out.mode == "RTL"
+    f.fly(20.0)
+    assert not f.out.armed and "landed, disarmed" in f.events
+    np.testing.assert_allclose(f.s[0:2], [0.0, 0.0], atol=1e-6)
+
+
+def test_a_landing_is_never_replaced_by_a_failsafe_hold_or_return_but_the_user_may():
+    cfg = CommanderConfig()
+    f = Flight()
+    f.airborne(2.0, 8.0)
+    f.step(Land())
+    f.fly(0.5)
+    for c in (Pause(), Hold(), ReturnToLaunch()):
+        out = f.step(failsafe=[c])
+        assert out.mode == "LAND" and out.reference[8] == -cfg.land_speed_m_s
+    assert sum("landing goes on" in e for e in f.events) == 3
+    f.step(failsafe=[Resume()])  # nothing was paused
+    assert f.out.mode == "LAND"
+    assert f.verdict(Hold()).accepted and f.out.mode == "HOLD"  # the user's hold is obeyed
+
+
+def test_a_user_command_during_a_pause_cancels_the_resume():
+    f = _goto_paused_after(2.0)
+    f.step(Land())
+    f.step(failsafe=[Resume()])
+    assert f.out.mode == "LAND"
+
+
+def test_a_paused_offboard_flight_resumes_offboard():
+    f = Flight()
+    f.airborne(2.0, 8.0)
+    f.step(Setpoint((1.0, 0.0, 2.0)), SetMode("OFFBOARD"))
+    f.step(failsafe=[Pause()])
+    assert f.out.mode == "HOLD"
+    out = f.step(Setpoint((1.0, 0.0, 2.0)), failsafe=[Resume()])
+    assert out.mode == "OFFBOARD" and out.reference[0] == pytest.approx(1.0)

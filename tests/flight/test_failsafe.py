@@ -1,4 +1,4 @@
-"""Failsafe state machine with a fake clock: stale data, divergence, resume, landing and
+"""Failsafe state machine with a fake clock: stale data, divergence, pause and resume, landing and
 disarm, ground-station link loss, priorities, event texts, and the hold/descent reference."""
 import math
 
@@ -42,12 +42,13 @@ def test_short_data_gap_is_a_pd_only_hold_then_resumes():
     first = next(d for d in ds if d.phase != Phase.NOMINAL)
     assert first.t_s == pytest.approx(1.0 + c.pd_only_after_s, abs=1.5 * DT)
     assert first.phase == Phase.DEGRADED and first.action == Action.HOLD and not first.allow_nn
-    assert isinstance(first.command, cmd.Hold) and "NN off" in first.events[0].text
+    assert isinstance(first.command, cmd.Pause) and "NN off" in first.events[0].text
     assert all(d.command is None for d in ds if d is not first)  # edge-triggered
     back = run(fs, 1.3, 2.5)  # data back at 1.3: resume only after resume_after_s of good data
     resumed = next(d for d in back if d.phase == Phase.NOMINAL)
     assert resumed.t_s == pytest.approx(1.3 + c.resume_after_s, abs=1.5 * DT)
     assert resumed.allow_nn and "resuming" in resumed.events[0].text
+    assert isinstance(resumed.command, cmd.Resume)  # the commander flies the paused flight on
     assert fs.counts["degraded"] == 1 and fs.counts["resumes"] == 1 and fs.counts["failsafes"] == 0
 
 
@@ -58,7 +59,7 @@ def test_long_gap_hovers_then_lands_then_disarms_on_the_ground():
     ds = [fs.update(t, inputs(age=t - 1.0)) for t in np.arange(1.0, 6.0, DT)]
     fail = next(d for d in ds if d.phase == Phase.FAILSAFE_HOLD)
     assert fail.t_s == pytest.approx(1.0 + c.failsafe_after_s, abs=1.5 * DT)
-    assert fail.action == Action.HOLD and isinstance(fail.command, cmd.Hold) and "failsafe" in fail.events[0].text
+    assert fail.action == Action.HOLD and isinstance(fail.command, cmd.Pause) and "failsafe" in fail.events[0].text
     land = next(d for d in ds if d.phase == Phase.FAILSAFE_LAND)
     assert land.t_s == pytest.approx(fail.t_s + c.hold_s, abs=1.5 * DT)
     assert land.action == Action.LAND and isinstance(land.command, cmd.Land)
@@ -66,9 +67,11 @@ def test_long_gap_hovers_then_lands_then_disarms_on_the_ground():
     # data comes back during the descent: the landing is committed
     cont = run(fs, 6.0, 8.0)
     assert all(d.phase == Phase.FAILSAFE_LAND and d.action == Action.LAND and not d.allow_nn for d in cont)
-    down = fs.update(8.0, inputs(landed=True))
-    assert down.action == Action.DISARM and isinstance(down.command, cmd.Disarm) and down.command.force
-    off = fs.update(8.01, inputs(armed=False, landed=True))
+    ds = run(fs, 8.0, 8.0 + c.disarm_land_s + 0.1, landed=True)  # touchdown: COM_DISARM_LAND, then disarm
+    down = next(d for d in ds if d.action == Action.DISARM)
+    assert down.t_s == pytest.approx(8.0 + c.disarm_land_s, abs=1.5 * DT)
+    assert isinstance(down.command, cmd.Disarm) and down.command.force
+    off = fs.update(down.t_s + DT, inputs(armed=False, landed=True))
     assert off.phase == Phase.NOMINAL and off.action == Action.NONE
     assert fs.counts == {"degraded": 1, "failsafes": 1, "resumes": 0, "gcs_losses": 0, "disarms": 1}
 
@@ -80,6 +83,7 @@ def test_data_back_during_the_failsafe_hover_resumes():
     assert fs.phase == Phase.FAILSAFE_HOLD
     back = run(fs, 1.0, 2.0)
     assert back[-1].phase == Phase.NOMINAL and "resuming" in events(back)[0]
+    assert sum(isinstance(d.command, cmd.Resume) for d in back) == 1
 
 
 def test_a_stale_jump_goes_straight_to_failsafe_and_on_the_ground_disarms():
@@ -183,7 +187,7 @@ def test_failsafe_reference_holds_then_descends_to_the_ground():
     r2 = failsafe_reference(fs.update(2.0, inputs(age=11.0)), hold_state, ground_z_m=0.0)
     assert r2[2] == pytest.approx(2.0)
     r_end = failsafe_reference(fs.update(20.0, inputs(age=29.0)), hold_state, ground_z_m=0.0)
-    assert r_end[2] == pytest.approx(-c.land_below_m) and r_end[8] == 0.0
+    assert r_end[2] == pytest.approx(-c.land_below_m) and r_end[8] == -0.5  # still a commanded descent
     held = Failsafe().update(0.0, inputs(age=0.2))
     np.testing.assert_allclose(failsafe_reference(held, hold_state, 0.0)[0:3], [1.0, 2.0, 3.0])
 

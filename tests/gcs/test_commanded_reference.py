@@ -10,6 +10,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from rossgc_mav.flight.arming import ArmingArbiter
+from rossgc_mav.flight.commander import CommanderConfig
 from rossgc_mav.flight.messages import Estimate
 from rossgc_mav.gcs.face import GcsFace
 from rossgc_mav.gcs.reference import CommandedReference
@@ -33,7 +34,8 @@ def _acks(sock):
 def test_a_command_takes_effect_at_the_step_after_it_arrived():
     link = SimpleNamespace(armed=False)
     face = GcsFace(targets=())
-    ref = CommandedReference(face, ArmingArbiter(link), certificate_ok=True)
+    ref = CommandedReference(face, ArmingArbiter(link), certificate_ok=True,
+                             config=CommanderConfig(arm_converged_s=0.0))  # armable at once
     enc = mav.MAVLink(None, srcSystem=255, srcComponent=190)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:
         gcs.setblocking(False)

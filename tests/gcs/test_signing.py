@@ -10,7 +10,8 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 
-from rossgc_mav.flight.commander import Commander, CommanderInputs
+from rossgc_mav.flight.commander import Commander, CommanderConfig, CommanderInputs
+from rossgc_mav.flight.land_detector import LandDetection
 from rossgc_mav.gcs.face import GcsFace
 from rossgc_mav.gcs.telemetry import Telemetry
 from rossgc_mav.gcs.signing import (KEY_BYTES, MUST_BE_SIGNED, SignatureChecker, SigningConfig, SigningError, Verdict,
@@ -115,9 +116,15 @@ def test_signing_timestamp_is_10us_since_2015():
 
 
 # --- the GCS face, real pymavlink peers ------------------------------------------------------------
+def _commander():
+    """A commander whose arming checks pass from the first step (these tests are about signing)."""
+    return Commander(CommanderConfig(arm_converged_s=0.0))
+
+
 def _step(face, commander, t):
     cmds = face.poll()
-    out = commander.update(t, CommanderInputs(np.zeros(12), True, True, cmds))
+    out = commander.update(t, CommanderInputs(np.zeros(12), True, True, cmds,
+                                              landing=LandDetection.on_ground(t)))
     face.answer(out.verdicts)
     face.publish(Telemetry.from_commander(out, np.zeros(12), True, True))
     return cmds, out
@@ -165,7 +172,7 @@ def signed_face():
 
 @pytest.mark.integration
 def test_signed_peer_arms_and_verifies_our_signed_replies(signed_face):
-    commander = Commander()
+    commander = _commander()
     conn = _peer(signed_face, KEY)
     try:
         acks, _ = _arm_and_wait(signed_face, commander, conn, want_ack=True)
@@ -179,7 +186,7 @@ def test_signed_peer_arms_and_verifies_our_signed_replies(signed_face):
 @pytest.mark.parametrize("key,verdict", [(None, "unsigned"), (OTHER_KEY, "bad signature")])
 @pytest.mark.integration
 def test_unsigned_or_wrong_key_peer_cannot_arm_and_is_counted(signed_face, key, verdict):
-    commander = Commander()
+    commander = _commander()
     conn = _peer(signed_face, key)
     try:
         conn.mav.heartbeat_send(6, 8, 0, 0, 4)  # read-only traffic is still heard
@@ -200,7 +207,7 @@ def test_unsigned_or_wrong_key_peer_cannot_arm_and_is_counted(signed_face, key, 
 
 @pytest.mark.integration
 def test_a_replayed_signed_arm_is_refused(signed_face):
-    commander = Commander()
+    commander = _commander()
     frame = _arm(_encoder(KEY, time.time, system=240))
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.sendto(frame, signed_face.address)
@@ -224,7 +231,7 @@ def test_a_replayed_signed_arm_is_refused(signed_face):
 @pytest.mark.parametrize("key", [None, KEY])
 def test_without_signing_any_peer_arms(key):
     face = GcsFace(targets=())
-    commander = Commander()
+    commander = _commander()
     conn = _peer(face, key, allow_unsigned=True)  # a signing peer reads our unsigned replies
     try:
         acks, _ = _arm_and_wait(face, commander, conn, want_ack=True)

@@ -1,15 +1,17 @@
 """In-process vehicle for GCS-client tests: GcsFace + Commander + the one quadcopter model,
 closed with the nominal gain, integrated in a thread in (scaled) real time.
 
-Per step (``rate_hz`` of simulated time): poll the face, update the commander, answer, announce,
+Per step (``rate_hz`` of simulated time): poll the face, run the land detector (on the true state
+and what the previous step sent, as the control loop does), update the commander, answer, announce,
 publish telemetry of the true state (a perfect estimator), then integrate
-    s_dot = f(s, clip(hover + M^-1 K (s - reference)))   (motors off while disarmed)
+    s_dot = f(s, clip(hover + M^-1 K (s - reference)))   (motors off while disarmed or idle on the ground)
 with RK4. ``QuadModel.closed_loop`` evaluates f at its argument, i.e. the error state; the
 harness needs f at the true state with the error in the feedback, hence f + nominal_thrusts.
 The ground is z = 0: below it the vehicle sits level and still.
 """
 from __future__ import annotations
 
+import math
 import socket
 import threading
 import time
@@ -17,6 +19,7 @@ import time
 import numpy as np
 
 from rossgc_mav.flight.commander import Commander, CommanderConfig, CommanderInputs, CommanderOutput
+from rossgc_mav.flight.land_detector import LandDetector, LandDetectorConfig, LandInputs
 from rossgc_mav.core.frames import wrap_pi
 from rossgc_mav.gcs.face import GcsFace
 from rossgc_mav.gcs.telemetry import Telemetry
@@ -39,6 +42,8 @@ class Harness:
         self.u_min, self.u_max = vehicle.min_thrust_N, vehicle.max_thrust_N
         self.face = GcsFace(targets=targets)
         self.commander = Commander(config)
+        self.land = LandDetector(LandDetectorConfig(float(self.model.hover_thrust.sum())))
+        self._sent = (math.nan, math.nan)  # collective thrust [N] and reference vz [m/s] of the last step
         self.dt, self.time_scale = 1.0 / rate_hz, time_scale
         self.estimator_healthy, self.certificate_ok = estimator_healthy, certificate_ok
         self._s = np.zeros(12)
@@ -99,12 +104,17 @@ class Harness:
         cmds = self.face.poll()
         self.commands.extend(cmds)
         s = self._s
-        out = self.commander.update(self._t, CommanderInputs(s, self.estimator_healthy, self.certificate_ok, cmds))
+        landing = self.land.update(self._t, LandInputs(s, *self._sent, self._out is not None and self._out.armed))
+        out = self.commander.update(self._t, CommanderInputs(s, self.estimator_healthy, self.certificate_ok, cmds,
+                                                             landing=landing))
         self.face.answer(out.verdicts)
         for text in out.events:
             self.face.announce(text)
-        self.face.publish(Telemetry.from_commander(out, s, self.estimator_healthy, self.certificate_ok))
-        s_next = self._integrate(s, out) if out.armed else self._integrate(s, None)
+        healthy = self.estimator_healthy and (out.armed or out.estimate_converged)
+        self.face.publish(Telemetry.from_commander(out, s, healthy, self.certificate_ok))
+        motors = out if out.armed and not landing.idle else None
+        self._sent = (float(self._thrusts(s, motors).sum()), float(out.reference[8]))
+        s_next = self._integrate(s, motors)
         with self._lock:
             self._s, self._t, self._out = s_next, self._t + self.dt, out
 

@@ -321,7 +321,7 @@ def test_link_decodes_frames_and_drops_bad_replies():
         for payload in bad:
             be.send(payload)
         be.send(encode_reply(_fields(0.01, quaternion=[0.5, 0, 0, 0])))  # the state is bad, the IMU is not
-        assert [r.kind for r in _until(link, "imu")] == ["imu"]
+        assert [r.kind for r in _until(link, "imu")] == ["dropped_imu", "imu"]  # 100 rad/s: still answered
         be.send(encode_reply(_fields(0.02)))
         got = _until(link, "imu")
         assert [r.kind for r in got] == ["state", "imu"]
@@ -340,8 +340,8 @@ def test_link_decodes_frames_and_drops_bad_replies():
         be.send(encode_reply({k: v for k, v in _fields(0.03, attitude=[0.1, -0.2, 0.3]).items()
                               if k != "quaternion"}))  # Euler attitude instead of a quaternion
         got = _until(link, "imu")
-        assert any("time backwards" in k for k in link.decoder.drops)
-        np.testing.assert_allclose(got[0].data.values[3:6], [0.1, 0.2, -0.3], atol=1e-12)  # FRD -> FLU Euler
+        assert any("time backwards" in k for k in link.decoder.drops) and got[0].kind == "dropped_imu"
+        np.testing.assert_allclose(got[1].data.values[3:6], [0.1, 0.2, -0.3], atol=1e-12)  # FRD -> FLU Euler
         link.armed = True
         controls = np.zeros(16)
         controls[[0, 1, 2, 3]] = [0.1, 0.2, 0.3, 0.4]

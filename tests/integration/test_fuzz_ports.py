@@ -20,6 +20,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from rossgc_mav.flight.commander import Commander, CommanderInputs, Verdict
+from rossgc_mav.flight.land_detector import LandDetection
 from rossgc_mav.artifacts.flight_setup import FlightSetup
 from rossgc_mav.gcs.face import GcsFace
 from rossgc_mav.gcs.telemetry import Telemetry
@@ -201,7 +202,8 @@ def test_gcs_face_survives_hostile_datagrams(caplog):
                 sock.sendto(data, face.address)
                 if i % BATCH == BATCH - 1:
                     cmds = face.poll()
-                    out = commander.update(t, CommanderInputs(state, True, True, cmds))
+                    out = commander.update(t, CommanderInputs(state, True, True, cmds,
+                                                              landing=LandDetection.on_ground(t)))
                     face.answer(out.verdicts)
                     assert _finite(out.reference), f"non-finite reference after {i} datagrams: {cmds}"
                     face.publish(Telemetry.from_commander(out, state, True, True))
@@ -391,7 +393,8 @@ def test_gcs_face_denies_absurd_position_targets():
     try:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
             sock.settimeout(0.5)
-            out = commander.update(0.0, CommanderInputs(np.zeros(12), True, True, ()))
+            out = commander.update(0.0, CommanderInputs(np.zeros(12), True, True, (),
+                                                        landing=LandDetection.on_ground(0.0)))
             face.publish(Telemetry.from_commander(out, np.zeros(12), True, True))
             sock.sendto(enc.command_int_encode(1, 1, mav.MAV_FRAME_GLOBAL_INT, mav.MAV_CMD_DO_REPOSITION, 0, 0,
                                                -1, 0, 0, 0, 2_000_000_000, 85455940, 500.0).pack(enc), face.address)

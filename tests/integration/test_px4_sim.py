@@ -1,4 +1,5 @@
 """The built-in SITL against a real pymavlink autopilot peer over loopback UDP (no mocks)."""
+import dataclasses
 import socket
 import time
 
@@ -11,6 +12,7 @@ from rossgc_mav.core import frames
 from rossgc_mav.core.actuators import command_from_thrust
 from rossgc_mav.core.geodetic import PX4_SITL_ORIGIN
 from sim.plant import AlphaSpec
+from sim.profile import IDEAL, REALISTIC
 from sim.px4_sim import SIM_COMPONENT_ID, Px4Sim
 from sim.sensors import SensorNoise
 
@@ -302,3 +304,77 @@ def test_truth_history_is_bounded(make_sim):
     tl = sim.truth_log()
     assert len(tl.time_s) == 6 and tl.time_s[-1] == pytest.approx(0.1)
     assert sim.truth_at(0.092).time_s == pytest.approx(0.092)
+
+
+# --- the profiles' delays and ground through the wire (sim/profile.py), by the simulator's clock -------
+@pytest.mark.parametrize("profile, periods", [
+    (IDEAL, 0), (dataclasses.replace(IDEAL, actuation_delay_periods=3), 3), (REALISTIC, 2),  # the vehicle's [timing]
+])
+def test_a_command_first_acts_the_configured_periods_after_the_state_it_answers(make_sim, vehicle, profile, periods):
+    sim, ap = make_sim(profile=profile, initial_state=HOVER_AT_10M, initial_thrusts_N=[vehicle.hover_thrust_N] * 4)
+    assert sim.actuation_delay_periods == periods
+    ap.heartbeat(armed=True)
+    hover = command_from_thrust(vehicle, [vehicle.hover_thrust_N] * 4)
+    k = 20
+    got = ap.fly(k, hover) + ap.fly(10, [0, 0, 0, 0])  # the answer to the sensors of step k cuts the motors
+    assert got[k].time_usec == 4000 * k
+    assert _wait(lambda: sim.stats().lockstep_steps == k + 10)
+    log = sim.truth_log()
+    cut = log.time_s[np.argmax(log.thrusts_N.sum(axis=1) < 4 * vehicle.hover_thrust_N - 1e-9)]
+    assert cut == pytest.approx(0.004 * (k + periods + 1))  # acting from step k + periods on
+
+
+def test_a_disarming_heartbeat_stops_the_motors_at_once_whatever_is_queued(make_sim, vehicle):
+    sim, ap = make_sim(profile=dataclasses.replace(IDEAL, actuation_delay_periods=5))
+    ap.heartbeat(armed=True)
+    ap.fly(3, [0.9] * 4)  # three full-throttle commands queued, none acting yet
+    assert _wait(lambda: sim.stats().lockstep_steps == 3)
+    ap.heartbeat(armed=False)
+    ap.fly(10, [0.9] * 4, armed=False)
+    assert _wait(lambda: sim.stats().lockstep_steps == 13)
+    assert np.all(sim.truth_log().thrusts_N == 0.0) and not sim.stats().armed
+
+
+def test_gps_describes_the_state_of_its_delay_ago_stamped_at_send_time(make_sim, vehicle):
+    moving = HOVER_AT_10M.copy()
+    moving[6] = 3.0  # north at 3 m/s: 0.6 m in 200 ms
+    sim, ap = make_sim(profile=dataclasses.replace(IDEAL, gps_delay_s=0.2), initial_state=moving,
+                       initial_thrusts_N=[vehicle.hover_thrust_N] * 4)
+    assert sim.gps_delay_periods == 50
+    ap.heartbeat(armed=True)
+    hover = command_from_thrust(vehicle, [vehicle.hover_thrust_N] * 4)
+    fixes, pending = [], None
+    while len(fixes) < 8:
+        m = ap.recv(["HIL_SENSOR", "HIL_GPS"])
+        if m.get_type() == "HIL_GPS":
+            pending = m
+            continue
+        if pending is not None:  # stamped with the time of the sensors sent right after it: its send time
+            assert pending.time_usec == m.time_usec
+            fixes.append(pending)
+            pending = None
+        ap.actuators(m.time_usec, hover)
+    for g in fixes[3:]:  # from 0.3 s on, past the first 200 ms
+        t = g.time_usec * 1e-6
+        pos = PX4_SITL_ORIGIN.to_local(g.lat * 1e-7, g.lon * 1e-7, g.alt * 1e-3)
+        np.testing.assert_allclose(pos, sim.truth_at(t - 0.2).state[0:3], atol=0.02)
+        assert sim.truth_at(t).state[0] - pos[0] == pytest.approx(0.2 * sim.truth_at(t).state[6], abs=0.03)
+        assert g.vn == round(100 * sim.truth_at(t - 0.2).state[6])
+
+
+def test_realistic_starts_on_the_ground_disarmed_and_feels_its_drop(make_sim, vehicle):
+    g = vehicle.gravity_m_s2
+    sim, ap = make_sim(profile=REALISTIC, seed=1)
+    t0 = sim.truth
+    assert t0.landed and t0.state[2] == 0.0 and np.all(t0.thrusts_N == 0) and not sim.stats().armed
+    ap.heartbeat()
+    rest = ap.fly(250, [0, 0, 0, 0], armed=False)
+    assert np.abs(sim.truth.state[0:3]).max() < 0.01 and not sim.stats().armed
+    # FRD specific force at rest: -g on z (the ground's reaction, up), give or take the IMU's biases
+    np.testing.assert_allclose([rest[-1].xacc, rest[-1].yacc, rest[-1].zacc], [0, 0, -g], atol=0.3)
+
+    sim, ap = make_sim(profile=REALISTIC, seed=1, initial_state=[0, 0, 0.3] + [0] * 9)
+    ap.heartbeat()
+    drop = np.array([m.zacc for m in ap.fly(250, [0, 0, 0, 0], armed=False)])
+    assert np.abs(drop[:50]).max() < 0.5  # falling: near-zero specific force
+    assert drop.min() < -3 * g and abs(drop[-1] + g) < 0.3  # the stop shows, then rest

@@ -72,7 +72,8 @@ def test_decoder_drops_and_counts_bad_messages(msg, why):
     d = Decoder(PX4_SITL_ORIGIN)
     assert d.decode(_sensor(1000)).kind == "imu"
     d.decode(_gps(1000))
-    assert d.decode(msg).kind == "dropped"
+    # a dropped HIL_SENSOR is handed on: a lockstep simulator still waits for its answer
+    assert d.decode(msg).kind == ("dropped_imu" if msg.get_type() == "HIL_SENSOR" else "dropped")
     assert any(why in k for k in d.drops), d.drops
     assert sum(d.drops.values()) == 1
 
@@ -141,7 +142,8 @@ def test_link_speaks_the_simulator_protocol():
             got += link.poll(0.1)
             if sum(link.decoder.drops.values()) >= 1 and got:
                 break
-        assert [r.kind for r in got] == ["imu"] and got[0].data.t_s == pytest.approx(0.004)
+        assert [r.kind for r in got] == ["imu", "dropped_imu"] and got[0].data.t_s == pytest.approx(0.004)
+        assert got[1].sample_t_s == pytest.approx(0.008)
         assert any("IMU out of range" in k for k in link.decoder.drops)
     finally:
         link.close()
@@ -326,7 +328,8 @@ def test_serve_and_sitl_as_processes_in_lockstep(vehicle, model, tmp_path, spin_
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     sitl = subprocess.Popen([sys.executable, "-m", "rossgc_mav.apps.cli", "sitl", "--vehicle", vehicle.source, "--udp",
-                             f"127.0.0.1:{port}", "--alpha", "off", "--seed", "4", "--spin-us", spin_us],
+                             f"127.0.0.1:{port}", "--alpha", "off", "--seed", "4", "--spin-us", spin_us,
+                             "--profile", "ideal"],  # the protocol and the hover, not the realistic effects
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         serve = subprocess.run([sys.executable, "-m", "rossgc_mav.apps.cli", "serve", "--sim", f"udpout:127.0.0.1:{port}",
@@ -359,8 +362,11 @@ def test_serve_stops_cleanly_on_sigint_and_fails_without_a_simulator(vehicle, mo
     assert alone.returncode == 1 and "no sensor data from the simulator" in alone.stderr
     sitl = subprocess.Popen([sys.executable, "-m", "rossgc_mav.apps.cli", "sitl", "--vehicle", vehicle.source, "--udp",
                              f"127.0.0.1:{port}", "--realtime"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # as a terminal's foreground job: SIGINT at its default even when this suite runs as a shell's
+    # background job (which ignores SIGINT, and rossgc serve rightly keeps an ignored SIGINT ignored)
     serve = subprocess.Popen([*base, "--realtime", "--log", str(tmp_path / "i.mcap")],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 60
         while "mag declination" not in (line := serve.stdout.readline()) and time.monotonic() < deadline:
@@ -368,9 +374,9 @@ def test_serve_stops_cleanly_on_sigint_and_fails_without_a_simulator(vehicle, mo
         time.sleep(1.0)  # flying
         serve.send_signal(signal.SIGINT)
         try:
-            out, err = serve.communicate(timeout=120)  # a hang guard: a loaded machine may take a while
+            out, err = serve.communicate(timeout=60)  # a hang guard
         except subprocess.TimeoutExpired as e:
-            raise AssertionError(f"rossgc serve did not stop within 120 s of SIGINT; stderr so far: {e.stderr!r}")
+            raise AssertionError(f"rossgc serve did not stop within 60 s of SIGINT; stderr so far: {e.stderr!r}")
     finally:
         serve.kill()
         sitl.terminate()
@@ -421,12 +427,12 @@ def test_service_over_tcp_in_the_4560_layout(vehicle, model):
 def test_decoder_time_guards_forged_jumps_and_follows_a_restart():
     d = Decoder(PX4_SITL_ORIGIN)
     kinds = [d.decode(_sensor(1_000_000 + 4000 * k)).kind for k in range(3)]
-    assert d.decode(_sensor(2 ** 64 - 1)).kind == "dropped"  # beyond 2^53 us: not a time
-    assert d.decode(_sensor(1_000_000_000_000)).kind == "dropped"  # 11.6 days ahead, unconfirmed
+    assert d.decode(_sensor(2 ** 64 - 1)).kind == "dropped_imu"  # beyond 2^53 us: not a time
+    assert d.decode(_sensor(1_000_000_000_000)).kind == "dropped_imu"  # 11.6 days ahead, unconfirmed
     kinds += [d.decode(_sensor(1_012_000 + 4000 * k)).kind for k in range(3)]
     assert kinds == ["imu"] * 6  # the genuine stream goes on
     # the simulator restarts at t = 0: followed after TIME_RESYNC_N consecutive samples
     restart = [d.decode(_sensor(4000 * (k + 1))).kind for k in range(12)]
-    assert restart == ["dropped"] * 9 + ["imu"] * 3
+    assert restart == ["dropped_imu"] * 9 + ["imu"] * 3
     assert d.drops["HIL_SENSOR: time out of range"] == 1 and d.drops["HIL_SENSOR: time jump ahead"] == 1
     assert any("time reset" in k for k in d.drops)

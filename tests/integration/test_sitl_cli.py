@@ -61,6 +61,7 @@ def test_lockstep_run_for_a_duration_with_status_lines(transport):
     assert status and "ARMED" in status[-1] and "sys 1" in status[-1]
     assert re.search(r"^t=\s*[\d.]+s \(\s*[\d.]+x\)", status[-1])  # simulated / wall seconds
     assert f"{transport} 127.0.0.1:{port}, lockstep" in out
+    assert "profile realistic: actuation delay 2 periods, GPS delay 200 ms" in out  # the default
 
 
 def test_realtime_without_peer_keeps_time_and_waits():
@@ -93,3 +94,28 @@ def test_realtime_flag_has_one_name_on_both_sides():
         module.add_arguments(p)
         assert getattr(p.parse_args([]), dest) is False
         assert all(getattr(p.parse_args([flag]), dest) is True for flag in ("--realtime", "--no-lockstep"))
+
+
+def test_profile_defaults_to_realistic_and_takes_overrides():
+    import argparse
+
+    from sim import sitl_cli
+    from sim.profile import IDEAL, REALISTIC
+
+    p = argparse.ArgumentParser()
+    sitl_cli.add_arguments(p)
+    assert sitl_cli.profile_from_args(p.parse_args([])) is REALISTIC
+    assert sitl_cli.profile_from_args(p.parse_args(["--profile", "ideal"])) is IDEAL
+    pr = sitl_cli.profile_from_args(p.parse_args(["--actuation-delay", "3", "--gps-delay-ms", "150", "--wind", "4",
+                                                  "--mag-offset-deg", "-1.5"]))
+    assert (pr.actuation_delay_periods, pr.gps_delay_s, pr.mag_offset_deg) == (3, 0.15, -1.5)
+    assert pr.wind.mean_m_s == 4.0 and pr.wind.gust_m_s == REALISTIC.wind.gust_m_s
+    assert sitl_cli.profile_from_args(p.parse_args(["--wind", "0"])).wind is None
+    ideal_windy = sitl_cli.profile_from_args(p.parse_args(["--profile", "ideal", "--wind", "2"]))
+    assert ideal_windy.wind.mean_m_s == 2.0 and ideal_windy.wind.gust_m_s == 0.0 and ideal_windy.gps_delay_s == 0.0
+
+
+def test_a_bad_override_is_named():
+    r = subprocess.run([sys.executable, "-m", "rossgc_mav.apps.cli", "sitl", "--udp", f"127.0.0.1:{_free_port()}",
+                        "--gps-delay-ms", "5000", "--duration", "0.1"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "gps_delay_s" in r.stdout

@@ -9,8 +9,13 @@ Data / estimator chain (only while armed):
     DEGRADED  --data older than failsafe_after_s, or estimate unhealthy for
                 longer than divergence_after_s-->                          FAILSAFE_HOLD
     FAILSAFE_HOLD  PD only, hover at the hold point for hold_s, then       FAILSAFE_LAND
-    FAILSAFE_LAND  PD only, descend at descent_rate_m_s; once ``landed``   disarm
+    FAILSAFE_LAND  PD only, descend at descent_rate_m_s; ``landed`` for
+                   disarm_land_s (PX4 COM_DISARM_LAND) -->                  disarm
+    a failsafe while ``landed`` (on the ground already) -->                 disarm
     DEGRADED / FAILSAFE_HOLD --data fresh and estimate healthy for resume_after_s--> NOMINAL
+The data chain's hold is a pause (``commander.Pause``): the commander stops the active takeoff,
+move, mission, RTL or offboard flight where the vehicle is and flies it on from there at the
+resume (``commander.Resume``); a landing is not paused (the commander keeps descending).
 A failsafe landing is committed: fresh data does not cancel it (as PX4's failsafe modes stay
 until the operator picks another one). Disarming (for any reason) returns to NOMINAL.
 
@@ -72,12 +77,13 @@ class FailsafeConfig:
     hold_s: float = 5.0  # failsafe hover before the descent [s]
     descent_rate_m_s: float = 0.5  # failsafe descent rate [m/s]
     land_below_m: float = 0.3  # the descent reference ends this far below the ground (firm contact)
+    disarm_land_s: float = 2.0  # PX4 COM_DISARM_LAND: landed this long in the failsafe landing -> disarm [s]
     gcs_timeout_s: float = 5.0  # PX4 COM_DL_LOSS_T (its default is 10 s)
     gcs_loss_action: str = "rtl"  # PX4 NAV_DLL_ACT: one of GCS_LOSS_ACTIONS
 
     def __post_init__(self):
         for name in ("pd_only_after_s", "failsafe_after_s", "divergence_after_s", "resume_after_s", "hold_s",
-                     "descent_rate_m_s", "land_below_m", "gcs_timeout_s"):
+                     "descent_rate_m_s", "land_below_m", "disarm_land_s", "gcs_timeout_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"FailsafeConfig.{name} must be a finite number >= 0, found {v!r}")
@@ -128,6 +134,7 @@ class Failsafe:
         self._since = 0.0
         self._unhealthy_since: float | None = None
         self._good_since: float | None = None
+        self._landed_since: float | None = None  # in the failsafe landing
         self._gcs_lost_at: float | None = None
         self._action = Action.NONE
         self.counts = {"degraded": 0, "failsafes": 0, "resumes": 0, "gcs_losses": 0, "disarms": 0}
@@ -197,7 +204,7 @@ class Failsafe:
             self.counts["degraded"] += 1
             why = f"data stale {_age(age)}" if age > c.pd_only_after_s else "estimate unhealthy"
             events.append(FailsafeEvent(f"{why}: NN off, holding", SEVERITY_WARNING))
-            return Action.HOLD, cmd.Hold()
+            return Action.HOLD, cmd.Pause()
         if self.phase == Phase.DEGRADED:
             return self._resume(t, events) if resumable else (Action.HOLD, None)
         if self.phase == Phase.FAILSAFE_HOLD:
@@ -211,7 +218,8 @@ class Failsafe:
                 return Action.LAND, cmd.Land()
             return Action.HOLD, None
         # FAILSAFE_LAND: committed
-        if landed:
+        self._landed_since = (t if self._landed_since is None else self._landed_since) if landed else None
+        if landed and t - self._landed_since >= c.disarm_land_s:
             return self._land_disarm(t, "failsafe", events)
         return Action.LAND, None
 
@@ -222,7 +230,7 @@ class Failsafe:
         if self.config.hold_s <= 0:
             self._set(Phase.FAILSAFE_LAND, t)
             return Action.LAND, cmd.Land()
-        return Action.HOLD, cmd.Hold()
+        return Action.HOLD, cmd.Pause()
 
     def _land_disarm(self, t, why, events):
         self.counts["disarms"] += 1
@@ -234,7 +242,7 @@ class Failsafe:
         self.counts["resumes"] += 1
         self._set(Phase.NOMINAL, t)
         events.append(FailsafeEvent("data back: resuming", SEVERITY_NOTICE))
-        return Action.NONE, None
+        return Action.NONE, cmd.Resume()
 
     # --- ground station link --------------------------------------------------------------------
     def _gcs_chain(self, t, inputs: FailsafeInputs, events):
@@ -266,7 +274,7 @@ class Failsafe:
     # --- helpers ------------------------------------------------------------------------------
     def _set(self, phase: str, t: float) -> None:
         if phase != self.phase:
-            self.phase, self._since = phase, t
+            self.phase, self._since, self._landed_since = phase, t, None
 
     def _decide(self, t, action, command, events) -> FailsafeDecision:
         return FailsafeDecision(
@@ -286,7 +294,8 @@ def failsafe_reference(decision: FailsafeDecision, hold_state: np.ndarray, groun
     """(12,) paper-frame reference for a HOLD / LAND decision in a loop without a commander:
     hold the position and yaw of ``hold_state`` (the estimate when the hold began); in a failsafe
     descent z falls from there at the decision's rate [m/s] to ``ground_z_m - land_below_m``.
-    Velocities: 0, except -rate in z while descending."""
+    Velocities: 0, except -rate in z throughout the descent (also at its floor: the land detector
+    reads it as the commanded descent)."""
     h = np.asarray(hold_state, dtype=float)
     ref = np.zeros(N_STATE)
     ref[0:3], ref[5] = h[0:3], h[5]
@@ -294,5 +303,5 @@ def failsafe_reference(decision: FailsafeDecision, hold_state: np.ndarray, groun
         floor = ground_z_m - land_below_m
         z = h[2] - decision.descent_rate_m_s * max(0.0, decision.t_s - decision.descend_since_s)
         ref[2] = max(z, floor)
-        ref[8] = -decision.descent_rate_m_s if z > floor else 0.0
+        ref[8] = -decision.descent_rate_m_s
     return ref

@@ -4,11 +4,12 @@ Each control step :meth:`FailsafeSupervisor.step` feeds the failsafe the data ag
 since the previous control step: one step per IMU/state sample, so lost samples age it; slower
 streams such as GPS count through the estimate's health, which needs GPS <= 0.5 s old), the
 estimate's health, the ground-station link age (with a GCS face: its wall clock, ``clock``,
-minus the last time a ground station was heard), armed and landed; it announces every
-transition, and applies the decision:
+minus the last time a ground station was heard), armed and landed (the commander's landed state;
+without a commander the land detector's, given by :meth:`FailsafeSupervisor.on_landing` before
+each step); it announces every transition, and applies the decision:
 - ``allow_nn`` False: the loop flies PD only;
-- with the GCS commander (``CommandedReference``): the decision's command (Hold, Land, RTL,
-  Disarm) goes to the commander, which then owns the reference (and asks for the disarm);
+- with the GCS commander (``CommandedReference``): the decision's command (Pause, Resume, Hold,
+  Land, RTL, Disarm) goes to the commander, which then owns the reference (and asks for the disarm);
 - without it: HOLD / LAND replace the reference by :func:`failsafe.failsafe_reference` (hold
   where the vehicle was when the hold began, then descend), DISARM asks the arming arbiter to
   turn the motors off.
@@ -23,6 +24,7 @@ import numpy as np
 
 from rossgc_mav.flight.arming import ArmingArbiter
 from rossgc_mav.flight.failsafe.policy import Action, Failsafe, FailsafeConfig, FailsafeDecision, FailsafeInputs, failsafe_reference
+from rossgc_mav.flight.land_detector import LandDetection
 from rossgc_mav.flight.messages import Estimate, ReferenceSample
 from rossgc_mav.flight.ports import Announce, GcsCommands
 
@@ -55,7 +57,12 @@ class FailsafeSupervisor:
         self._hold_state: np.ndarray | None = None
         self._last_action = Action.NONE
         self._seen_healthy = False
+        self._landed = False  # the land detector's, without a commander
         self._t_prev: float | None = None
+
+    def on_landing(self, detection: LandDetection) -> None:
+        """This step's land detection (the failsafe's ``landed`` without a commander)."""
+        self._landed = detection.landed
 
     def step(self, t_s: float, est: Estimate, announce: Announce) -> FailsafeStep:
         """The failsafe's decision for the control step at t_s [s] on the estimate ``est``; every
@@ -66,7 +73,7 @@ class FailsafeSupervisor:
             armed, landed = c.armed, c.landed
         else:  # armed from the start: supervise once the estimate has converged (a start is no failure)
             self._seen_healthy = self._seen_healthy or est.healthy
-            gcs_age, armed, landed = None, self.arming.armed and self._seen_healthy, False
+            gcs_age, armed, landed = None, self.arming.armed and self._seen_healthy, self._landed
         age = 0.0 if self._t_prev is None else max(0.0, t_s - self._t_prev)
         self._t_prev = t_s
         d = self.failsafe.update(t_s, FailsafeInputs(age, est.healthy, gcs_age, armed, landed))
