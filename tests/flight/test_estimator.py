@@ -6,7 +6,9 @@ import pytest
 from estimation_chain import DT, REF, Chain, declination, errors
 
 from rossgc_mav.core.frames import state_to_ned
-from rossgc_mav.flight.estimation.estimators import InsEkf, StateKf, make_estimator
+from rossgc_mav.flight.estimation.estimators import make_estimator
+from rossgc_mav.flight.estimation.ins_ekf import InsEkf
+from rossgc_mav.flight.estimation.state_kf import StateKf
 from rossgc_mav.flight.messages import GpsMeasurement
 
 

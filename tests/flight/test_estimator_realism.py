@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 from estimation_chain import Chain, declination, errors, steps_1p4
 
-from rossgc_mav.flight.estimation.estimators import InsEkf, StateKf, make_estimator
+from rossgc_mav.flight.estimation.estimators import make_estimator
+from rossgc_mav.flight.estimation.ins_ekf import InsEkf
+from rossgc_mav.flight.estimation.state_kf import StateKf
 from sim.sensors import SensorNoise
 
 JMAVSIM_GPS_DELAY_S = 0.2

@@ -17,7 +17,7 @@ from rossgc_mav.flight import reference as refmod
 from rossgc_mav.links.ardupilot import ArduPilotJsonLink, parse_sim
 from rossgc_mav.links.ardupilot_wire import pack_servo, pwm_from_controls, unpack_servo
 from rossgc_mav.core.actuators import command_from_thrust
-from rossgc_mav.flight.estimation.estimators import StateKf
+from rossgc_mav.flight.estimation.state_kf import StateKf
 from rossgc_mav.core.paths import DEFAULT_VEHICLE, VEHICLES
 from rossgc_mav.artifacts.flight_setup import load_setup
 from rossgc_mav.flight.stack import build_stack

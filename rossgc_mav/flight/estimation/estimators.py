@@ -18,10 +18,10 @@ from __future__ import annotations
 from typing import Callable
 
 from rossgc_mav.flight.estimation.common import HealthLimits
-from rossgc_mav.flight.estimation.ins_ekf import EkfNoise, InsEkf
+from rossgc_mav.flight.estimation.ins_ekf import InsEkf
 from rossgc_mav.flight.estimation.state_kf import StateKf
 
-__all__ = ["ESTIMATORS", "EkfNoise", "HealthLimits", "InsEkf", "StateKf", "make_estimator"]
+__all__ = ["ESTIMATORS", "make_estimator"]
 
 
 def make_estimator(source: str, *, gravity_m_s2: float, mag_declination_rad: float | None = 0.0,
