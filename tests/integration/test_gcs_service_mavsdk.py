@@ -173,9 +173,14 @@ def test_mavsdk_flies_lands_disarms_after_touchdown_and_arms_again(flying_servic
                     assert abs(-pv.position.down_m - s[2]) < 0.3
                     assert abs(pv.position.north_m - s[0]) < 0.3 and abs(pv.position.east_m + s[1]) < 0.3
                     await asyncio.sleep(0.2)
+            t_cmd = svc.sim.truth.time_s
             await asyncio.wait_for(act.land(), 10)
-            await _first(tel.subscribe_landed_state(), 5, lambda x: x == LandedState.LANDING, "LANDING")
-            t_land = svc.sim.truth.time_s
+            # the lockstep descent can outrun MAVSDK's landed-state stream, so LANDING itself may pass
+            # between two of its messages: MAVSDK must see the vehicle leave IN_AIR; the service's own
+            # record (below) must hold LANDING
+            await _first(tel.subscribe_landed_state(), 10,
+                         lambda x: x in (LandedState.LANDING, LandedState.ON_GROUND), "LANDING or ON_GROUND")
+            t_land = next(t for t, _, mode, _ in svc.ref.steps if t >= t_cmd and mode == "LAND")
             touchdown, t_disarm = await _land_and_disarm(svc, tel, 20.0)
             after = t_disarm - touchdown
             print(f"{svc.profile}: touchdown at {touchdown:.2f} s, disarmed {after:.2f} s later")
@@ -193,6 +198,7 @@ def test_mavsdk_flies_lands_disarms_after_touchdown_and_arms_again(flying_servic
     landing = [(mode, state) for t, _, mode, state in svc.ref.steps if t_land <= t < t_disarm]
     assert {mode for mode, _ in landing} == {"LAND"} and {state for _, state in landing} <= {"LANDING", "ON_GROUND"}, \
         (set(landing), svc.loop.events)
+    assert "LANDING" in {state for _, state in landing}, set(landing)
 
 
 def test_mavsdk_return_to_launch_from_10_m_away_lands_and_disarms(flying_service):
