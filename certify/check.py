@@ -1,6 +1,7 @@
 """Independent check of a certificate (:func:`check_certificate`). Shares no code with the LMI
 path (bounds.py, lmi.py, search.py, variants.py); it uses only the model
-(rossgc_mav.core.model) and the certificate's numbers.
+(rossgc_mav.core.model), the lifted linear loop of certify/sampled.py (for the sampled-data note)
+and the certificate's numbers.
 """
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ import numpy as np
 from rossgc_mav.artifacts.certificate import Certificate
 from rossgc_mav.core.model import QuadModel
 from rossgc_mav.core.vehicle import N_INPUT, N_STATE, Vehicle
+
+from .sampled import spectral_radius, timing_of, worst_linear_nn
 
 __all__ = ["CheckReport", "check_certificate", "eq9_matrix", "linear_counterexample"]
 
@@ -25,16 +28,25 @@ class CheckReport:
     passed: bool = True
     items: dict = field(default_factory=dict)  # name -> {"passed": bool, ...numbers}
     counterexample: np.ndarray | None = None
+    # what the certificate does not claim but the loop meets when it flies (reported, not judged)
+    notes: dict = field(default_factory=dict)
+    sampled_counterexample: np.ndarray | None = None
 
     def add(self, name: str, passed: bool, **info):
         self.items[name] = {"passed": bool(passed), **info}
         self.passed = self.passed and bool(passed)
+
+    def note(self, name: str, **info):
+        self.notes[name] = info
 
     def summary(self) -> str:
         lines = []
         for k, v in self.items.items():
             extra = ", ".join(f"{a}={_fmt(b)}" for a, b in v.items() if a != "passed")
             lines.append(f"  [{'PASS' if v['passed'] else 'FAIL'}] {k}: {extra}")
+        for k, v in self.notes.items():
+            extra = ", ".join(f"{a}={_fmt(b)}" for a, b in v.items())
+            lines.append(f"  [INFO] {k}: {extra}")
         return "\n".join(lines)
 
 
@@ -306,7 +318,11 @@ def check_certificate(cert: Certificate, n_samples: int = 100_000, n_bound_sampl
     ``n_samples`` states of the level set (random and vertex alpha) with the nonlinear f, for
     the worst u_NN with ||u_NN|| <= L ||s|| (closed form: f is affine in u) and for random
     L-Lipschitz maps (linear and ReLU); the level set inside the box and every motor inside its
-    limits there.
+    limits there, in closed form (worst over the ellipsoid and every admissible u_NN). (d) Not
+    judged, reported in ``notes``: the spectral radius of the loop as it runs (zero-order hold at
+    the vehicle's control period, its actuation delay and motor lag; :mod:`certify.sampled`) with
+    no NN and with the worst linear u_NN found at ||G||_2 = L; a schema-1 certificate does not
+    cover this loop, so a radius >= 1 refutes flying it there, not the certificate.
     """
     rep = CheckReport()
     model = _model(cert)
@@ -385,9 +401,30 @@ def check_certificate(cert: Certificate, n_samples: int = 100_000, n_bound_sampl
         rand_rel = max(rand_rel, float(np.max(vd / np.einsum("ni,ij,nj->n", S, P, S))))
     rep.add("vdot_negative_in_level_set", worst_rel < 0 and rand_rel < 0, samples=int(2 * n_samples),
             max_vdot_over_v_worst_u=worst_rel, max_vdot_over_v_random_maps=rand_rel)
-    thrust_hi = model.hover_thrust + S @ (model.M_inv @ K).T + L * np.linalg.norm(S, axis=1, keepdims=True)
-    thrust_lo = model.hover_thrust + S @ (model.M_inv @ K).T - L * np.linalg.norm(S, axis=1, keepdims=True)
+    # motor limits in closed form: over {s^T P s <= c}, max a_i . s = sqrt(c a_i^T P^-1 a_i) and
+    # max |s| = sqrt(c / lambda_min(P)), so |u_NN| <= L |s| adds at most L sqrt(c / lambda_min(P))
     v = model.vehicle
-    rep.add("motors_within_limits", bool(thrust_hi.max() <= v.max_thrust_N and thrust_lo.min() >= v.min_thrust_N),
-            max_thrust_N=float(thrust_hi.max()), min_thrust_N=float(thrust_lo.min()))
+    Acl = model.M_inv @ K
+    reach = np.sqrt(c * np.einsum("ij,jk,ik->i", Acl, Pinv, Acl)) + L * np.sqrt(c / ev_P)
+    worst_hi = model.hover_thrust + reach
+    worst_lo = model.hover_thrust - reach
+    rep.add("motors_within_limits", bool(worst_hi.max() <= v.max_thrust_N and worst_lo.min() >= v.min_thrust_N),
+            method="closed form over the ellipsoid and every |u_NN| <= L |s|",
+            max_thrust_N=float(worst_hi.max()), min_thrust_N=float(worst_lo.min()),
+            motor=int(np.argmax(np.maximum(worst_hi - v.max_thrust_N, v.min_thrust_N - worst_lo))))
+    # beyond the claim: the loop as it runs (sampled, delayed, lagged), linear at hover
+    say("(d) sampled-data linear check (the vehicle's timing; not covered by a schema-1 certificate)")
+    try:
+        timing = timing_of(model.vehicle)
+    except ValueError as e:
+        rep.note("sampled_data_linear", covered=False, error=str(e))
+    else:
+        rho0 = spectral_radius(model, K, None, timing)
+        rho_nn, G_nn = worst_linear_nn(model, K, None, timing, L, seed=seed)
+        rep.note("sampled_data_linear", covered=False, period_s=timing.period_s,
+                 delay_periods=timing.delay_periods, motor_tau_s=timing.motor_tau_s,
+                 spectral_radius_nominal=rho0, spectral_radius_worst_linear_nn=rho_nn,
+                 stable=bool(rho_nn < 1.0))
+        if rho_nn >= 1.0:
+            rep.sampled_counterexample = G_nn
     return rep

@@ -31,6 +31,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--check-samples", type=int, default=100_000, help="states sampled by the check")
     p.add_argument("--design-gains", action="store_true",
                    help="co-design the nominal gain (LQR weights) to maximise the certified L; writes a vehicle file")
+    p.add_argument("--lqr-weights", metavar="q_pos,q_ang,q_vel,q_rate,r_T,r_tau",
+                   help="--design-gains with these weights only: discrete LQR at the vehicle's control period")
+    p.add_argument("--candidates", metavar="FILE",
+                   help="--design-gains over these weights: one 'q_pos,q_ang,q_vel,q_rate,r_T,r_tau' line each "
+                        "(# comments), discrete LQR at the vehicle's control period")
     p.add_argument("--gains-out", help="vehicle TOML written by --design-gains (default: vehicles/<name>-codesign.toml)")
     p.add_argument("--out", required=True, help="certificate JSON to write")
 
@@ -43,10 +48,32 @@ def run(args: argparse.Namespace) -> int:
         return 2
     cfg = SearchConfig(qc_variant=args.variant, nn_qc=args.nn_qc, bounds_method=args.bounds,
                        secant=not args.jacobian, max_solves=args.max_solves, grow_L=not args.fix_L)
+    if (args.lqr_weights or args.candidates) and not args.design_gains:
+        print("rossgc certify: --lqr-weights / --candidates need --design-gains", file=sys.stderr)
+        return 2
     if args.design_gains:
-        from .design import design_gains, write_codesigned_vehicle
+        from .design import CANDIDATES, design_gains, read_candidates, write_codesigned_vehicle
+        from .lqi import parse_weights
 
-        K, info = design_gains(vehicle, cfg, progress=tqdm.write)
+        try:
+            if args.lqr_weights:
+                cands, discrete = [parse_weights(args.lqr_weights)], True
+            elif args.candidates:
+                cands, discrete = read_candidates(Path(args.candidates)), True
+            else:
+                cands, discrete = list(CANDIDATES), False
+        except (OSError, ValueError) as e:
+            print(f"rossgc certify: {e}", file=sys.stderr)
+            return 2
+        if any(len(w) == 7 for w in cands):
+            print("rossgc certify: a 7th weight (q_int, integral action) needs the sampled-data certificate "
+                  "(schema 2), which is not built yet; give 6 weights", file=sys.stderr)
+            return 2
+        try:
+            K, info = design_gains(vehicle, cfg, candidates=cands, discrete=discrete, progress=tqdm.write)
+        except ValueError as e:  # every candidate refused by the sampled-data check
+            print(f"rossgc certify: {e}", file=sys.stderr)
+            return 1
         out_toml = Path(args.gains_out or Path(args.vehicle).with_name(f"{vehicle.name}-codesign.toml"))
         vehicle = write_codesigned_vehicle(Path(args.vehicle), out_toml, K, info)
         print(f"co-designed gain written to {out_toml} ({info['source']})")

@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     rep = check_certificate(cert, n_samples=args.samples, seed=args.seed)
     if args.json:
-        out = {"passed": rep.passed, "items": rep.items,
+        out = {"passed": rep.passed, "items": rep.items, "notes": rep.notes,
                "counterexample_G": None if rep.counterexample is None else np.asarray(rep.counterexample).tolist()}
         print(json.dumps(out, indent=1))
     else:
@@ -46,5 +46,12 @@ def run(args: argparse.Namespace) -> int:
         if rep.counterexample is not None:
             print("counterexample G (u_NN = G s) with ||G||_2 =",
                   f"{np.linalg.norm(rep.counterexample, 2):.4g}:\n{np.array2string(rep.counterexample, precision=4)}")
+        sd = rep.notes.get("sampled_data_linear", {})
+        if rep.sampled_counterexample is not None:
+            print(f"sampled-data counterexample (not covered by this certificate): with a {sd['period_s']:g} s "
+                  f"period, {sd['delay_periods']} periods of delay and a {sd['motor_tau_s']:g} s motor lag, "
+                  f"u_NN = G s with ||G||_2 = {np.linalg.norm(rep.sampled_counterexample, 2):.4g} gives spectral "
+                  f"radius {sd['spectral_radius_worst_linear_nn']:.5f} >= 1 (no NN: "
+                  f"{sd['spectral_radius_nominal']:.5f}):\n{np.array2string(rep.sampled_counterexample, precision=4)}")
         print("VERDICT:", "PASS" if rep.passed else "FAIL")
     return 0 if rep.passed else 1

@@ -12,12 +12,16 @@ from rossgc_mav.core.model import QuadModel
 from rossgc_mav.core.vehicle import Vehicle, load_vehicle
 
 from .gains import lqr_gain
+from .lqi import dlqi_gain, parse_weights
+from .sampled import timing_of, worst_linear_nn
 from .search import SearchConfig, feasibility
 
-__all__ = ["CANDIDATES", "design_gains", "max_L_on_box", "write_codesigned_vehicle"]
+__all__ = ["CANDIDATES", "design_gains", "max_L_on_box", "read_candidates", "write_codesigned_vehicle"]
 
 # LQR weights (q position, q angle, q velocity, q rate, r thrust, r torque) on the wrench.
-# The first is the issue's calibration gain; the others vary stiffness around it.
+# The first is the issue's calibration gain; the next six vary stiffness around it (all of them are
+# unstable with 2 periods of actuation delay on the Iris and the jMAVSim quad: refused by the
+# sampled-data check); the last three weigh torque 30-100x more (attitude loops that delay tolerates).
 CANDIDATES = (
     (10, 10, 1, 1, 0.1, 0.1),
     (10, 10, 1, 1, 0.3, 0.1),
@@ -26,6 +30,9 @@ CANDIDATES = (
     (3, 10, 1, 1, 0.1, 0.1),
     (10, 10, 1, 0.3, 0.1, 0.03),
     (30, 10, 3, 1, 0.3, 0.1),
+    (10, 10, 3, 1, 0.1, 10),
+    (10, 10, 3, 1, 0.1, 3),
+    (10, 10, 1, 1, 0.1, 10),
 )
 
 
@@ -49,22 +56,58 @@ def max_L_on_box(model, K, half_widths, alpha_lo, alpha_hi, cfg: SearchConfig, L
     return float(lo)
 
 
-def design_gains(vehicle: Vehicle, cfg: SearchConfig, candidates=CANDIDATES, progress=None):
-    """(K, info) of the candidate with the largest certified L on S0."""
+def read_candidates(path: Path) -> list[tuple[float, ...]]:
+    """Weights, one 'q_pos,q_ang,q_vel,q_rate,r_T,r_tau' line each ('#' starts a comment)."""
+    out = []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        line = line.split("#", 1)[0].strip()
+        if line:
+            try:
+                out.append(parse_weights(line))
+            except ValueError as e:
+                raise ValueError(f"{path}:{n}: {e}") from None
+    if not out:
+        raise ValueError(f"{path}: no weights (one 'q_pos,q_ang,q_vel,q_rate,r_T,r_tau' line each)")
+    return out
+
+
+def design_gains(vehicle: Vehicle, cfg: SearchConfig, candidates=CANDIDATES, discrete: bool = False,
+                 progress=None):
+    """(K, info) of the candidate with the largest certified L on S0, among those whose loop as it
+    runs (the vehicle's control period, actuation delay and motor lag, linear at hover) stays stable
+    with the worst linear u_NN found at that L; ValueError when every candidate is refused.
+    discrete: discrete LQR at the control period (:func:`certify.lqi.dlqi_gain`), else continuous."""
     model = QuadModel.from_vehicle(vehicle)
+    timing = timing_of(vehicle)
+    say = progress or (lambda m: None)
     best = (-1.0, None, None)
     table = []
     for w in candidates:
-        K = weights_gain(model, w)
+        K = dlqi_gain(model, w, timing.period_s)[0] if discrete else weights_gain(model, w)
+        rho0, _ = worst_linear_nn(model, K, None, timing, 0.0)
+        if rho0 >= 1.0:
+            table.append({"weights": list(w), "L_on_S0": 0.0, "spectral_radius": rho0, "refused": True})
+            say(f"LQR weights {w}: refused, spectral radius {rho0:.5f} >= 1 with the vehicle's timing "
+                f"({timing.period_s:g} s period, {timing.delay_periods} periods delay, {timing.motor_tau_s:g} s lag)")
+            continue
         L = max_L_on_box(model, K, vehicle.S0_half_width, vehicle.alpha_lower, vehicle.alpha_upper, cfg)
-        table.append({"weights": list(w), "L_on_S0": L})
-        if progress:
-            progress(f"LQR weights {w}: certified L on S0 = {L:.4g}")
+        rho, _ = worst_linear_nn(model, K, None, timing, L)
+        while L > 0 and rho >= 1.0:  # the certified L would destabilise the loop as it runs: lower it
+            L *= 0.8
+            rho, _ = worst_linear_nn(model, K, None, timing, L)
+        table.append({"weights": list(w), "L_on_S0": L, "spectral_radius": rho, "refused": False})
+        say(f"LQR weights {w}: certified L on S0 = {L:.4g}, spectral radius with the worst linear NN {rho:.5f}")
         if L > best[0]:
             best = (L, K, w)
     L, K, w = best
-    info = {"source": f"LQR on the wrench, weights (q_pos, q_ang, q_vel, q_rate, r_T, r_tau) = {list(w)}, "
-                      f"chosen by rossgc certify --design-gains (L on S0 = {L:.4g}, {cfg.qc_variant}/{cfg.nn_qc})",
+    if K is None:
+        raise ValueError(f"every candidate gain is unstable with the vehicle's timing ({timing.period_s:g} s period, "
+                         f"{timing.delay_periods} periods of actuation delay, {timing.motor_tau_s:g} s motor lag): "
+                         + "; ".join(f"{c['weights']}: spectral radius {c['spectral_radius']:.5f}" for c in table))
+    kind = "discrete LQR at the control period" if discrete else "LQR"
+    info = {"source": f"{kind} on the wrench, weights (q_pos, q_ang, q_vel, q_rate, r_T, r_tau) = {list(w)}, "
+                      f"chosen by rossgc certify --design-gains (L on S0 = {L:.4g}, {cfg.qc_variant}/{cfg.nn_qc}; "
+                      "linear sampled-data check passed)",
             "candidates": table}
     return K, info
 

@@ -106,12 +106,20 @@ def certify(vehicle: Vehicle, K: np.ndarray, cfg: SearchConfig, L0: float | None
     if not res.feasible:
         return CertifyOutcome(res, None, None)
     level, info = level_set(model, K, res.result.P, np.repeat(res.half_widths, 3), res.L)
+    plain = (res.result, level, info)
     shaped = shape_level_set(model, K, res, level)
-    if shaped is not None:
-        res.result, level, info = shaped
-    cert = certificate_from_search(vehicle, K, res, cfg, level, info)
-    rep = check_certificate(cert, n_samples=n_check_samples, progress=progress)
+    tries = [shaped, plain] if shaped is not None else [plain]
+    failed = ""
+    for k, (result, level, info) in enumerate(tries):
+        res.result = result
+        if k:  # the shaped set failed the check: keep the search's own result, and say so
+            info = {**info, "shaped_rejected": f"the re-shaped level set failed the check ({failed})"}
+        cert = certificate_from_search(vehicle, K, res, cfg, level, info)
+        rep = check_certificate(cert, n_samples=n_check_samples, progress=progress)
+        if rep.passed:
+            break
+        failed = ", ".join(n for n, it in rep.items.items() if not it["passed"])
     # only the independent check may set verified (and never for sampled bounds)
     cert = Certificate(**{**cert.__dict__, "verified": rep.passed,
-                          "extra": {**cert.extra, "check": rep.items}})
+                          "extra": {**cert.extra, "check": rep.items, "check_notes": rep.notes}})
     return CertifyOutcome(res, cert, rep)
