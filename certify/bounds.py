@@ -164,28 +164,34 @@ SPLIT_STATES = (3, 4, 5, 9, 10, 11)  # phi theta psi p q r: the variables J_zeta
 
 def sound_bounds(model: QuadModel, K: np.ndarray, box_lo, box_hi, L: float, alpha_lo, alpha_hi, *,
                  structured: bool = False, splits: int = 4, secant: bool = False,
-                 t_pieces: int = 16) -> SectorBounds:
+                 t_pieces: int = 16, thrust_dev_N: float | None = None) -> SectorBounds:
     """Interval-arithmetic sector bounds, each of the 6 variables split into ``splits`` pieces.
 
     secant=False bounds the Jacobian itself (the paper). secant=True bounds the secant matrix
     delta(v) = int_0^1 J_zeta(t v) dt, which is all the QC needs (zeta(v) = delta(v) v): for t in
     ((k-1)/n, k/n], t v lies in the box scaled by k/n (which holds the origin), so
-    delta in sum_k (1/n) [J bounds on the box scaled by k/n] -- an upper Riemann sum, sound."""
+    delta in sum_k (1/n) [J bounds on the box scaled by k/n] -- an upper Riemann sum, sound.
+
+    thrust_dev_N: when given, the thrust deviation dT ranges over (1 + a1) [-thrust_dev_N,
+    thrust_dev_N] [N] (scaled with the box), instead of following from K, the box and L (the
+    lifted sampled-data loop, where the rotor thrusts are states)."""
     box_lo, box_hi = np.asarray(box_lo, float), np.asarray(box_hi, float)
     if np.any(box_lo >= 0) or np.any(box_hi <= 0):
         raise ValueError("the state box must hold the origin strictly inside")
     if not secant:
-        lo, hi = _jacobian_interval(model, K, box_lo, box_hi, L, alpha_lo, alpha_hi, structured, splits)
+        lo, hi = _jacobian_interval(model, K, box_lo, box_hi, L, alpha_lo, alpha_hi, structured, splits,
+                                    thrust_dev_N)
     else:
         lo, hi = np.zeros((N, N + NU)), np.zeros((N, N + NU))
         for k in range(1, t_pieces + 1):
             l, h = _jacobian_interval(model, K, box_lo * k / t_pieces, box_hi * k / t_pieces, L, alpha_lo,
-                                      alpha_hi, structured, splits)
+                                      alpha_hi, structured, splits,
+                                      None if thrust_dev_N is None else thrust_dev_N * k / t_pieces)
             lo += l / t_pieces
             hi += h / t_pieces
     chans = ()
     if structured:
-        X = _box_X(model, K, box_lo, box_hi, L, alpha_lo, alpha_hi, splits)
+        X = _box_X(model, K, box_lo, box_hi, L, alpha_lo, alpha_hi, splits, thrust_dev_N)
         sig = channel_sigmas(X, IntervalOps)
         chans = tuple(_channel(kind, row, c, float(np.min(Interval._wrap(sig[kind]).lo)),
                                float(np.max(Interval._wrap(sig[kind]).hi)))
@@ -198,7 +204,7 @@ def _channel(kind, row, c, lo, hi) -> Channel:
     return Channel(kind, row, c, lo - pad, hi + pad)
 
 
-def _box_X(model, K, box_lo, box_hi, L, alpha_lo, alpha_hi, splits) -> dict:
+def _box_X(model, K, box_lo, box_hi, L, alpha_lo, alpha_hi, splits, thrust_dev_N=None) -> dict:
     edges = {j: np.linspace(box_lo[j], box_hi[j], splits + 1) for j in SPLIT_STATES}
     grids = np.meshgrid(*[np.arange(splits)] * len(SPLIT_STATES), indexing="ij")
     idx = {j: g.ravel() for j, g in zip(SPLIT_STATES, grids)}
@@ -206,13 +212,14 @@ def _box_X(model, K, box_lo, box_hi, L, alpha_lo, alpha_hi, splits) -> dict:
     a = [Interval(alpha_lo[k], alpha_hi[k]) for k in range(4)]
     return {"phi": s_int[3], "theta": s_int[4], "psi": s_int[5], "p": s_int[9], "q": s_int[10], "r": s_int[11],
             "a1": a[0], "a2": a[1], "a3": a[2], "a4": a[3],
-            "dT": _thrust_deviation_range(model, K, box_lo, box_hi, L, a[0], s_int)}
+            "dT": (_thrust_deviation_range(model, K, box_lo, box_hi, L, a[0], s_int) if thrust_dev_N is None
+                   else (1.0 + a[0]) * Interval(-thrust_dev_N, thrust_dev_N))}
 
 
-def _jacobian_interval(model, K, box_lo, box_hi, L, alpha_lo, alpha_hi, structured, splits):
+def _jacobian_interval(model, K, box_lo, box_hi, L, alpha_lo, alpha_hi, structured, splits, thrust_dev_N=None):
     if np.any(np.abs(np.r_[box_lo[3:5], box_hi[3:5]]) >= np.pi / 2 - 1e-6):
         raise ValueError("roll/pitch box must stay inside (-pi/2, pi/2)")
-    X = _box_X(model, K, box_lo, box_hi, L, alpha_lo, alpha_hi, splits)
+    X = _box_X(model, K, box_lo, box_hi, L, alpha_lo, alpha_hi, splits, thrust_dev_N)
     lo, hi = np.zeros((N, N + NU)), np.zeros((N, N + NU))
     for (i, j), val in jacobian_entries(model, K, X, IntervalOps, structured).items():
         val = Interval._wrap(val)

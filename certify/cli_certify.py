@@ -36,6 +36,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--candidates", metavar="FILE",
                    help="--design-gains over these weights: one 'q_pos,q_ang,q_vel,q_rate,r_T,r_tau' line each "
                         "(# comments), discrete LQR at the vehicle's control period")
+    p.add_argument("--sampled", action="store_true",
+                   help="certify the loop as it runs (schema 2: the vehicle's control period, actuation delay and "
+                        "motor lag); with --lqr-weights (7th weight q_int: integral action) the gain is designed "
+                        "at the control period and written to --gains-out (default vehicles/<name>-lqi.toml)")
+    p.add_argument("--region", metavar="angle,yaw,rate,thrust_dev",
+                   help="--sampled: where the sector bounds hold [rad, rad, rad/s, N of total thrust deviation] "
+                        "(default 0.1,0.1,0.5 and 17 %% of m g)")
     p.add_argument("--gains-out", help="vehicle TOML written by --design-gains (default: vehicles/<name>-codesign.toml)")
     p.add_argument("--out", required=True, help="certificate JSON to write")
 
@@ -45,6 +52,16 @@ def run(args: argparse.Namespace) -> int:
         vehicle = load_vehicle(args.vehicle)
     except VehicleError as e:
         print(f"rossgc certify: {e}", file=sys.stderr)
+        return 2
+    if args.sampled:
+        from .cli_sampled import run_sampled
+
+        if args.design_gains or args.candidates:
+            print("rossgc certify: --sampled designs with --lqr-weights only", file=sys.stderr)
+            return 2
+        return run_sampled(args, vehicle)
+    if args.region:
+        print("rossgc certify: --region needs --sampled", file=sys.stderr)
         return 2
     cfg = SearchConfig(qc_variant=args.variant, nn_qc=args.nn_qc, bounds_method=args.bounds,
                        secant=not args.jacobian, max_solves=args.max_solves, grow_L=not args.fix_L)
@@ -66,8 +83,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"rossgc certify: {e}", file=sys.stderr)
             return 2
         if any(len(w) == 7 for w in cands):
-            print("rossgc certify: a 7th weight (q_int, integral action) needs the sampled-data certificate "
-                  "(schema 2), which is not built yet; give 6 weights", file=sys.stderr)
+            print("rossgc certify: a 7th weight (q_int, integral action) needs the sampled-data certificate: "
+                  "use --sampled", file=sys.stderr)
             return 2
         try:
             K, info = design_gains(vehicle, cfg, candidates=cands, discrete=discrete, progress=tqdm.write)

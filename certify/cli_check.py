@@ -10,6 +10,8 @@ import numpy as np
 from rossgc_mav.artifacts.certificate import CertificateError, load_certificate
 from rossgc_mav.core.vehicle import VehicleError, load_vehicle
 
+from rossgc_mav.artifacts.sampled_certificate import SCHEMA2, load_sampled_certificate
+
 from .check import check_certificate
 
 
@@ -21,7 +23,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the report as JSON")
 
 
+def _schema(path: str) -> str | None:
+    try:
+        doc = json.loads(open(path).read())
+    except (OSError, ValueError):
+        return None  # load_certificate names the problem
+    return doc.get("schema") if isinstance(doc, dict) else None
+
+
 def run(args: argparse.Namespace) -> int:
+    if _schema(args.certificate) == SCHEMA2:
+        return _run_sampled(args)
     try:
         cert = load_certificate(args.certificate)
         if args.vehicle:
@@ -53,5 +65,33 @@ def run(args: argparse.Namespace) -> int:
                   f"u_NN = G s with ||G||_2 = {np.linalg.norm(rep.sampled_counterexample, 2):.4g} gives spectral "
                   f"radius {sd['spectral_radius_worst_linear_nn']:.5f} >= 1 (no NN: "
                   f"{sd['spectral_radius_nominal']:.5f}):\n{np.array2string(rep.sampled_counterexample, precision=4)}")
+        print("VERDICT:", "PASS" if rep.passed else "FAIL")
+    return 0 if rep.passed else 1
+
+
+def _run_sampled(args: argparse.Namespace) -> int:
+    from .check_sampled import check_sampled_certificate
+
+    try:
+        cert = load_sampled_certificate(args.certificate)
+        v = load_vehicle(args.vehicle) if args.vehicle else None
+        for k in ("multipliers", "z_scale"):
+            if k not in cert.extra:
+                raise CertificateError(f"{args.certificate}: missing field {k} (needed to re-assemble the decrease)")
+        rep = check_sampled_certificate(cert, n_samples=max(args.samples, 1000), seed=args.seed, vehicle=v)
+    except (CertificateError, VehicleError, ValueError) as e:
+        print(f"rossgc check: {e}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps({"passed": rep.passed, "items": rep.items}, indent=1))
+    else:
+        t = cert.timing
+        print(f"{args.certificate} (schema 2, sampled data): L = {cert.lipschitz_bound:.4g}, level c = {cert.level:.4g}, "
+              f"period {t['period_s']:g} s, delay {t['delay_periods']} periods, motor lag {t['motor_tau_s']:g} s, "
+              f"integrators {'on' if cert.integral_gain is not None else 'off'}")
+        print(rep.summary())
+        if rep.counterexample is not None:
+            print(f"sampled-data counterexample G (u_NN = G s), ||G||_2 = {np.linalg.norm(rep.counterexample, 2):.4g}:\n"
+                  f"{np.array2string(rep.counterexample, precision=4)}")
         print("VERDICT:", "PASS" if rep.passed else "FAIL")
     return 0 if rep.passed else 1

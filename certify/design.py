@@ -112,13 +112,17 @@ def design_gains(vehicle: Vehicle, cfg: SearchConfig, candidates=CANDIDATES, dis
     return K, info
 
 
-def write_codesigned_vehicle(src: Path, out: Path, K: np.ndarray, info: dict) -> Vehicle:
-    """Copy the vehicle TOML and append the gain as a [nominal_gain] table; return it loaded."""
+def write_codesigned_vehicle(src: Path, out: Path, K: np.ndarray, info: dict, Ki: np.ndarray | None = None) -> Vehicle:
+    """Copy the vehicle TOML and append the gain (and the integral gain Ki, when given) as a
+    [nominal_gain] table; return it loaded."""
     text = src.read_text()
     if "[nominal_gain]" in text:
         text = text[: text.index("[nominal_gain]")].rstrip() + "\n"
     rows = ",\n".join("  [" + ", ".join(f"{x:.12g}" for x in row) + "]" for row in np.asarray(K))
     text += (f"\n# Co-designed nominal gain (4x12, s -> [T - m g, tau_phi, tau_theta, tau_psi]); replaces the PD law.\n"
              f"[nominal_gain]\nsource = {json.dumps(info['source'])}\nK = [\n{rows},\n]\n")
+    if Ki is not None:
+        irows = ",\n".join("  [" + ", ".join(f"{x:.12g}" for x in row) + "]" for row in np.asarray(Ki))
+        text += f"# wrench per integrated [x, y, z, psi] error (LQI)\nKi = [\n{irows},\n]\n"
     out.write_text(text)
     return load_vehicle(out)

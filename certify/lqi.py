@@ -10,27 +10,33 @@ from rossgc_mav.core.model import QuadModel
 
 from .sampled import INTEGRATED, zoh
 
-__all__ = ["WEIGHT_NAMES", "dlqi_gain", "parse_weights"]
+__all__ = ["WEIGHT_NAMES", "dlqi_gain", "parse_numbers", "parse_weights"]
 
 WEIGHT_NAMES = ("q_pos", "q_ang", "q_vel", "q_rate", "r_T", "r_tau", "q_int")
 
 
-def parse_weights(text: str) -> tuple[float, ...]:
-    """'q_pos,q_ang,q_vel,q_rate,r_T,r_tau[,q_int]' -> 6 or 7 positive numbers (ValueError naming the field)."""
+def parse_numbers(text: str, names: tuple[str, ...], option: str, counts: tuple[int, ...]) -> tuple[float, ...]:
+    """Comma-separated finite numbers > 0, as many as one of ``counts``; ValueError naming ``option``
+    and the field (from ``names``) otherwise."""
     parts = [p.strip() for p in text.split(",") if p.strip()]
-    if len(parts) not in (6, 7):
-        raise ValueError(f"--lqr-weights needs 6 or 7 comma-separated numbers ({','.join(WEIGHT_NAMES)}), "
-                         f"found {len(parts)}")
+    if len(parts) not in counts:
+        raise ValueError(f"{option} needs {' or '.join(map(str, counts))} comma-separated numbers "
+                         f"({','.join(names)}), found {len(parts)}")
     out = []
-    for name, p in zip(WEIGHT_NAMES, parts):
+    for name, p in zip(names, parts):
         try:
             x = float(p)
         except ValueError:
-            raise ValueError(f"--lqr-weights: {name} = {p!r} is not a number") from None
+            raise ValueError(f"{option}: {name} = {p!r} is not a number") from None
         if not np.isfinite(x) or x <= 0:
-            raise ValueError(f"--lqr-weights: {name} must be a finite number > 0, found {p}")
+            raise ValueError(f"{option}: {name} must be a finite number > 0, found {p}")
         out.append(x)
     return tuple(out)
+
+
+def parse_weights(text: str) -> tuple[float, ...]:
+    """'q_pos,q_ang,q_vel,q_rate,r_T,r_tau[,q_int]' -> 6 or 7 positive numbers (ValueError naming the field)."""
+    return parse_numbers(text, WEIGHT_NAMES, "--lqr-weights", (6, 7))
 
 
 def dlqi_gain(model: QuadModel, weights, period_s: float) -> tuple[np.ndarray, np.ndarray | None]:

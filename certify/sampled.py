@@ -22,13 +22,12 @@ import numpy as np
 from scipy.linalg import expm
 
 from rossgc_mav.core.model import QuadModel
-from rossgc_mav.core.vehicle import N_INPUT, N_STATE
+from rossgc_mav.core.vehicle import INTEGRATED, N_INPUT, N_STATE
 
 
 __all__ = ["INTEGRATED", "Lifted", "Timing", "lift", "spectral_radius", "timing_of", "worst_linear_nn", "zoh"]
 
 N, NU = N_STATE, N_INPUT
-INTEGRATED = (0, 1, 2, 5)  # x, y, z, psi: the errors the LQI integrates
 WIDTH_TOL = 1e-12
 
 

@@ -1,6 +1,8 @@
-"""Certification timings on this machine: one LMI solve, the sound bounds, the whole search.
+"""Certification timings on this machine: one LMI solve, the sound bounds, the whole search (schema 1),
+and the sampled-data certificate of a new vehicle file end to end (schema 2: design + search + check).
 
     python tools/bench_certify.py [--vehicle vehicles/iris-codesign.toml] [--repeat 3]
+        [--sampled-vehicle vehicles/iris.toml] [--lqr-weights 10,10,3,1,0.1,10,1] [--no-sampled]
 """
 from __future__ import annotations
 
@@ -32,6 +34,10 @@ def main() -> None:
     ap.add_argument("--vehicle", default=str(VEHICLES / "iris-codesign.toml"))
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--L", type=float, default=1.3)
+    ap.add_argument("--sampled-vehicle", default=str(VEHICLES / "iris.toml"))
+    ap.add_argument("--lqr-weights", default="10,10,3,1,0.1,10,1")
+    ap.add_argument("--region", default="0.1,0.1,0.5,2.5")
+    ap.add_argument("--no-sampled", action="store_true")
     args = ap.parse_args()
     v = load_vehicle(args.vehicle)
     m = QuadModel.from_vehicle(v)
@@ -58,6 +64,31 @@ def main() -> None:
     dt = time.perf_counter() - t0
     print(f"| whole search (structured/l2, sound, {len(res.history)} solves) | {dt:.1f} s | - | "
           f"L* = {res.L:.3g}, S* = {np.round(res.half_widths, 3).tolist()} |")
+    if not args.no_sampled:
+        _bench_sampled(args)
+
+
+def _bench_sampled(args) -> None:
+    from certify.check_sampled import check_sampled_certificate
+    from certify.cli_sampled import parse_region
+    from certify.lqi import dlqi_gain, parse_weights
+    from certify.sampled_pipeline import certificate_from_outcome, certify_sampled
+
+    v = load_vehicle(args.sampled_vehicle)
+    t0 = time.perf_counter()
+    K, Ki = dlqi_gain(QuadModel.from_vehicle(v), parse_weights(args.lqr_weights), v.control_period_s)
+    out = certify_sampled(v, K, Ki, parse_region(args.region, v))
+    t1 = time.perf_counter()
+    if out.refused:
+        print(f"| sampled-data certificate ({args.sampled_vehicle}) | {t1 - t0:.1f} s | - | refused: {out.refused} |")
+        return
+    rep = check_sampled_certificate(certificate_from_outcome(v, K, Ki, out))
+    t2 = time.perf_counter()
+    ext = out.level_info["extent_s"]
+    print(f"| sampled-data certificate, design + search ({args.sampled_vehicle}, {len(out.history)} solves) | "
+          f"{t1 - t0:.1f} s | - | L = {out.L:.3g}, level set ±{min(ext[:3]):.3g} m, ±{min(ext[3:5]):.3g} rad |")
+    print(f"| its independent check (2e5 samples + ascent, 30-digit Cholesky) | {t2 - t1:.1f} s | - | "
+          f"{'PASS' if rep.passed else 'FAIL'} |")
 
 
 if __name__ == "__main__":

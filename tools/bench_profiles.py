@@ -4,6 +4,11 @@ variant: the ideal plant, each realistic effect alone, the whole realistic profi
 with the estimator told the GPS delay.
 
     python tools/bench_profiles.py [--seconds 20] [--seeds 0 1] [--only NAME ...]
+        [--vehicle V.toml --certificate C.json --policy P.npz|none] [--altitude 1.0] [--mass-scale 1.0]
+
+--mass-scale flies a plant heavier (or lighter) than the vehicle file says (the controller keeps the
+file's hover thrust): a steady altitude offset shows what integral action removes. The NN %
+column is 0 when no policy flies (PD only; V is still monitored).
 
 Columns (after a 2 s settle, SITL truth): RMS and max position error [m] against the setpoint,
 max tilt [deg], steps with V <= c [%], steps with the NN engaged [%], steps with a motor at a
@@ -27,7 +32,6 @@ from sim.plant import AlphaSpec
 from sim.profile import IDEAL, REALISTIC
 from sim.px4_sim import Px4Sim
 
-SETPOINT_M = (0.0, 0.0, 1.0)
 SETTLE_S = 2.0
 
 
@@ -50,16 +54,19 @@ def variants() -> dict[str, tuple]:
     return out
 
 
-def hover(setup, profile, gps_delay_s: float, seconds: float, seed: int) -> dict:
+def hover(setup, profile, gps_delay_s: float, seconds: float, seed: int, altitude_m: float = 1.0,
+          mass_scale: float = 1.0) -> dict:
     """Fly the hover once; the row's numbers."""
+    setpoint = (0.0, 0.0, altitude_m)
     state0 = np.zeros(12)
-    state0[2] = SETPOINT_M[2]
-    sim = Px4Sim.for_vehicle(setup.vehicle, ("127.0.0.1", 0), lockstep=True, seed=seed, alpha=AlphaSpec.parse("random"),
+    state0[2] = altitude_m
+    plant = dataclasses.replace(setup.vehicle, mass_kg=setup.vehicle.mass_kg * mass_scale)
+    sim = Px4Sim.for_vehicle(plant, ("127.0.0.1", 0), lockstep=True, seed=seed, alpha=AlphaSpec.parse("random"),
                              ground_z_m=0.0, initial_state=state0, initial_thrusts_N=setup.model.hover_thrust,
                              profile=profile)
     n, e, _ = sim.sensors.earth_field_ned  # the field's declination: what --mag-declination-deg would say
     link = Px4Link(f"udpout:127.0.0.1:{sim.address[1]}", home=sim.sensors.home)
-    stack = build_stack(setup, link, refmod.setpoint(list(SETPOINT_M)), mag_declination_rad=math.atan2(e, n),
+    stack = build_stack(setup, link, refmod.setpoint(list(setpoint)), mag_declination_rad=math.atan2(e, n),
                         truth=lambda: sim.truth.state, keep_history=True, gps_delay_s=gps_delay_s)
     sim.start_thread()
     try:
@@ -70,7 +77,8 @@ def hover(setup, profile, gps_delay_s: float, seconds: float, seed: int) -> dict
         link.close()
     h = [r for r in stack.loop.history if r.t_s - stack.loop.history[0].t_s >= SETTLE_S]
     truth = np.array([r.truth for r in h])
-    err = np.linalg.norm(truth[:, 0:3] - np.array(SETPOINT_M), axis=1)
+    err = np.linalg.norm(truth[:, 0:3] - np.array(setpoint), axis=1)
+    last = truth[-max(1, len(truth) // 4):]  # the last quarter: the steady offset
     tilt = np.degrees(np.arccos(np.clip(np.cos(truth[:, 3]) * np.cos(truth[:, 4]), -1, 1)))
     level = setup.certificate.level
     counters = stack.estimator.counters
@@ -79,6 +87,7 @@ def hover(setup, profile, gps_delay_s: float, seconds: float, seed: int) -> dict
             "nn": 100.0 * float(np.mean([r.decision.use_nn for r in h])),
             "sat": 100.0 * float(np.mean([r.control.saturated for r in h])),
             "rejected": int(counters.rejected), "resets": int(getattr(counters, "gps_resets", 0)),
+            "z_offset_m": float(np.mean(last[:, 2]) - altitude_m),
             "steps": summary.steps}
 
 
@@ -87,19 +96,26 @@ def main(argv=None) -> int:
     p.add_argument("--seconds", type=float, default=20.0, help="sensor time per flight [s]")
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
     p.add_argument("--only", nargs="+", default=None, help="variant names to fly (default: all)")
+    p.add_argument("--certificate", default=str(CERTIFICATES / "iris.json"))
+    p.add_argument("--vehicle", default=None, help="default: the one the certificate names")
+    p.add_argument("--policy", default=str(POLICIES / "iris.npz"), help="'none': PD only (V still monitored)")
+    p.add_argument("--altitude", type=float, default=1.0, help="hover altitude [m]")
+    p.add_argument("--mass-scale", type=float, default=1.0, help="plant mass / vehicle-file mass")
     args = p.parse_args(argv)
-    cert = str(CERTIFICATES / "iris.json")
-    setup = load_setup(default_vehicle(cert), cert, str(POLICIES / "iris.npz"))
-    print(f"hover at {SETPOINT_M} m, {args.seconds:g} s, seeds {args.seeds}; certificate {cert}")
+    cert = args.certificate
+    setup = load_setup(args.vehicle or default_vehicle(cert), cert, None if args.policy == "none" else args.policy)
+    print(f"hover at {args.altitude:g} m, {args.seconds:g} s, seeds {args.seeds}; certificate {cert}, vehicle "
+          f"{setup.vehicle.source}, policy {args.policy}, plant mass x{args.mass_scale:g}")
     print(f"{'variant':30s} {'seed':>4s} {'rms m':>7s} {'max m':>7s} {'tilt':>6s} {'V<=c %':>7s} {'NN %':>6s} "
-          f"{'sat %':>6s} {'rej':>5s} {'reset':>5s}")
+          f"{'sat %':>6s} {'rej':>5s} {'reset':>5s} {'z off m':>8s}")
     for name, (profile, told) in variants().items():
         if args.only and name not in args.only:
             continue
         for seed in args.seeds:
-            m = hover(setup, profile, told, args.seconds, seed)
+            m = hover(setup, profile, told, args.seconds, seed, args.altitude, args.mass_scale)
             print(f"{name:30s} {seed:4d} {m['rms_m']:7.3f} {m['max_m']:7.3f} {m['tilt_deg']:6.1f} {m['v_ok']:7.1f} "
-                  f"{m['nn']:6.1f} {m['sat']:6.1f} {m['rejected']:5d} {m['resets']:5d}", flush=True)
+                  f"{m['nn']:6.1f} {m['sat']:6.1f} {m['rejected']:5d} {m['resets']:5d} {m['z_offset_m']:8.3f}",
+                  flush=True)
     return 0
 
 

@@ -113,6 +113,10 @@ def run(args: argparse.Namespace) -> int:
     except StartupError as e:
         print(f"rossgc fly: refusing to fly: {e}", file=sys.stderr)
         return 2
+    if cert_path is not None and not hasattr(setup.certificate, "lyapunov"):
+        print(f"rossgc fly: {cert_path} is a sampled-data (schema 2) certificate: fly's model-only evaluations and "
+              "its governor are continuous-time (schema 1); fly it with rossgc sitl + rossgc serve", file=sys.stderr)
+        return 2
     if cert_path is None:
         print(f"rossgc fly: {args.certificate} not found: PD only, V not monitored", file=sys.stderr)
     elif policy_path is None:

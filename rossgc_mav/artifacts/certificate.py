@@ -94,8 +94,13 @@ class Certificate:
         return d
 
     def save(self, path: str | Path) -> None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_text(json.dumps(self.to_json(), indent=1, default=_jsonable) + "\n")
+        write_document(path, self.to_json())
+
+
+def write_document(path: str | Path, doc: dict) -> None:
+    """Write a certificate document as indented JSON (numpy values as plain numbers)."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(doc, indent=1, default=_jsonable) + "\n")
 
 
 def _jsonable(x):
@@ -113,8 +118,9 @@ _CORE = {"schema", "vehicle", "state_order", "nominal_gain", "alpha_lower", "alp
          "lmi_margin", "assumptions", "verified"}
 
 
-def load_certificate(path: str | Path) -> Certificate:
-    """Read and validate a certificate; every problem is a CertificateError naming the field."""
+def read_document(path: str | Path, schema: str, core: set) -> tuple[dict, str]:
+    """(JSON object, source name) of a certificate file with every ``core`` field, the ``schema``
+    asked for, the project's state order and a vehicle with its sha256; CertificateError otherwise."""
     path = Path(path)
     src = str(path)
     try:
@@ -125,15 +131,21 @@ def load_certificate(path: str | Path) -> Certificate:
         raise CertificateError(f"{src}: not valid JSON: {e}") from e
     if not isinstance(doc, dict):
         raise CertificateError(f"{src}: top level must be a JSON object")
-    for k in sorted(_CORE):
+    for k in sorted(core):
         if k not in doc:
             raise CertificateError(f"{src}: missing field {k}")
-    if doc["schema"] != SCHEMA:
-        raise CertificateError(f"{src}: schema is {doc['schema']!r}, expected {SCHEMA!r}")
+    if doc["schema"] != schema:
+        raise CertificateError(f"{src}: schema is {doc['schema']!r}, expected {schema!r}")
     if list(doc["state_order"]) != list(STATE_ORDER):
         raise CertificateError(f"{src}: state_order {doc['state_order']} is not {list(STATE_ORDER)}")
     if not isinstance(doc["vehicle"], dict) or not isinstance(doc["vehicle"].get("sha256"), str):
         raise CertificateError(f"{src}: vehicle must be an object with a sha256 string")
+    return doc, src
+
+
+def load_certificate(path: str | Path) -> Certificate:
+    """Read and validate a certificate; every problem is a CertificateError naming the field."""
+    doc, src = read_document(path, SCHEMA, _CORE)
     arr = lambda k, shape: _array(doc, k, shape, src)  # noqa: E731
     P = arr("P", (N_STATE, N_STATE))
     if not np.allclose(P, P.T, atol=1e-9 * max(1.0, np.abs(P).max())):

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from rossgc_mav.artifacts.certificate import Certificate, CertificateError, load_certificate
+from rossgc_mav.artifacts.sampled_certificate import SCHEMA2, SampledCertificate, load_sampled_certificate
 from rossgc_mav.artifacts.policy import Policy, PolicyError, check_against_certificate, load_policy
 from rossgc_mav.core import paths
 from rossgc_mav.core.model import QuadModel, nominal_gain
@@ -30,7 +31,7 @@ class FlightSetup:
     vehicle: Vehicle
     model: QuadModel
     K: np.ndarray  # (4, 12) nominal gain
-    certificate: Certificate | None
+    certificate: Certificate | SampledCertificate | None  # schema 1 or 2
     policy: Policy | None
 
 
@@ -46,6 +47,38 @@ def default_vehicle(cert_path: str) -> str:
     return str(paths.DEFAULT_VEHICLE)
 
 
+def _load_sampled(certificate_path, vehicle, K) -> SampledCertificate | None:
+    """A schema-2 (sampled-data) certificate, cross-checked with the flown vehicle file: its timing
+    (named field by field, before anything it implies), hash, K and K_i; None for another schema."""
+    try:
+        doc = json.loads(Path(certificate_path).read_text())
+    except (OSError, ValueError):
+        return None  # load_certificate names the problem
+    if not (isinstance(doc, dict) and doc.get("schema") == SCHEMA2):
+        return None
+    timing = doc.get("timing") if isinstance(doc.get("timing"), dict) else {}
+    mine = {"period_s": vehicle.control_period_s, "delay_periods": vehicle.actuation_delay_periods,
+            "motor_tau_s": vehicle.motor_time_constant_s}
+    fields = {"period_s": "[timing] control_period_s", "delay_periods": "[timing] actuation_delay_periods",
+              "motor_tau_s": "[motor_limits] time_constant_s"}
+    for k, v in mine.items():  # first, so that the message names the timing, not a shape it implies
+        if k in timing and timing[k] != v:
+            raise StartupError(f"{certificate_path}: timing.{k} = {timing[k]} but {vehicle.source} "
+                               f"{fields[k]} = {v:g}: the certificate covers another loop")
+    try:
+        cert = load_sampled_certificate(certificate_path)
+    except CertificateError as e:
+        raise StartupError(str(e)) from None
+    if cert.vehicle_sha256 != vehicle.sha256:
+        raise StartupError(f"{certificate_path}: vehicle.sha256 {cert.vehicle_sha256[:12]}… does not match "
+                           f"{vehicle.source} ({vehicle.sha256[:12]}…): the certificate covers another vehicle file")
+    Ki = None if vehicle.integral_gain is None else np.asarray(vehicle.integral_gain, dtype=float)
+    if not np.allclose(cert.nominal_gain, K, rtol=1e-9, atol=1e-12) or (cert.integral_gain is None) != (Ki is None) \
+            or (Ki is not None and not np.allclose(cert.integral_gain, Ki, rtol=1e-9, atol=1e-12)):
+        raise StartupError(f"{certificate_path}: nominal_gain / integral_gain differ from the gains of {vehicle.source}")
+    return cert
+
+
 def load_setup(vehicle_path, certificate_path, policy_path) -> FlightSetup:
     """Load and cross-check vehicle, certificate and policy; StartupError when any check fails.
     certificate_path may be None only without a policy (PD only, no monitor)."""
@@ -56,9 +89,11 @@ def load_setup(vehicle_path, certificate_path, policy_path) -> FlightSetup:
     K = nominal_gain(vehicle)
     cert = None
     if certificate_path is not None:
+        cert = _load_sampled(certificate_path, vehicle, K)
         try:
-            cert = load_certificate(certificate_path)
-            cert.check_vehicle(vehicle, K)
+            if cert is None:
+                cert = load_certificate(certificate_path)
+                cert.check_vehicle(vehicle, K)
         except CertificateError as e:
             raise StartupError(str(e)) from None
         if not cert.verified:

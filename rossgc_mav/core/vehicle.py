@@ -19,6 +19,7 @@ __all__ = ["Motor", "PDGains", "Vehicle", "VehicleError", "load_vehicle", "parse
 STATE_ORDER = ("x", "y", "z", "phi", "theta", "psi", "vx", "vy", "vz", "p", "q", "r")
 N_STATE = 12
 N_INPUT = 4
+INTEGRATED = (0, 1, 2, 5)  # x, y, z, psi: the state errors integral action integrates (nominal_gain.Ki columns)
 
 
 class VehicleError(ValueError):
@@ -78,6 +79,8 @@ class Vehicle:
     # them pass before a motor command acts (jMAVSim measured: 2); the realistic SITL's default delay
     control_period_s: float = 0.004
     actuation_delay_periods: int = 2
+    # optional [nominal_gain] Ki (4, 4): wrench per integrated [x, y, z, psi] error (LQI); None: no integrators
+    integral_gain: tuple[tuple[float, ...], ...] | None = None
 
     @property
     def hover_thrust_N(self) -> float:
@@ -106,8 +109,9 @@ class Vehicle:
             kw["pd_gains"] = PDGains(**d["pd_gains"])
             for k in ("inertia_kg_m2", "drag_N_s_m", "alpha_lower", "alpha_upper", "S0_half_width"):
                 kw[k] = tuple(float(x) for x in d[k])
-            if d.get("nominal_gain") is not None:
-                kw["nominal_gain"] = tuple(tuple(float(x) for x in row) for row in d["nominal_gain"])
+            for k in ("nominal_gain", "integral_gain"):
+                if d.get(k) is not None:
+                    kw[k] = tuple(tuple(float(x) for x in row) for row in d[k])
             return cls(**kw)
         except (KeyError, TypeError) as e:
             raise VehicleError(f"vehicle parameters incomplete or malformed: {e}") from e
@@ -155,6 +159,7 @@ def parse_vehicle(raw: bytes, source: str = "<vehicle>") -> Vehicle:
     amodel = r.choice("alpha.model", ("thrust_deviation", "total"))
     gains = PDGains(**{f: r.number(f"pd_gains.{f}", nonnegative=True) for f in PDGains.__dataclass_fields__})
     K, K_src = r.nominal_gain()
+    Ki = r.integral_gain()
     L0 = r.number("search.L0", positive=True)
     s0 = r.vector("search.S0_half_width", 4, positive=True)
     period, delay = r.timing()
@@ -167,7 +172,7 @@ def parse_vehicle(raw: bytes, source: str = "<vehicle>") -> Vehicle:
                    alpha_model=amodel, pd_gains=gains, nominal_gain=K,
                    nominal_gain_source=K_src, L0=L0, S0_half_width=s0,
                    sha256=hashlib.sha256(raw).hexdigest(), source=source,
-                   control_period_s=period, actuation_delay_periods=delay)
+                   control_period_s=period, actuation_delay_periods=delay, integral_gain=Ki)
 
 
 class _Reader:
@@ -217,6 +222,18 @@ class _Reader:
         K = tuple(tuple(self._check(f"nominal_gain.K[{i}][{j}]", x) for j, x in enumerate(row))
                   for i, row in enumerate(rows))
         return K, str(self.doc["nominal_gain"].get("source", "nominal_gain.K"))
+
+    def integral_gain(self) -> tuple | None:
+        """nominal_gain.Ki: 4 rows of 4 numbers (wrench per integrated x, y, z, psi error), optional."""
+        if "nominal_gain" not in self.doc or "Ki" not in self.doc["nominal_gain"]:
+            return None
+        rows = self._get("nominal_gain.Ki")
+        if not isinstance(rows, list) or len(rows) != N_INPUT or not all(
+                isinstance(x, list) and len(x) == 4 for x in rows):
+            raise VehicleError(f"{self.source}: nominal_gain.Ki must be {N_INPUT} rows of 4 numbers "
+                               "(wrench per integrated x, y, z, psi error)")
+        return tuple(tuple(self._check(f"nominal_gain.Ki[{i}][{j}]", x) for j, x in enumerate(row))
+                     for i, row in enumerate(rows))
 
     def timing(self) -> tuple[float, int]:
         """(timing.control_period_s [s], timing.actuation_delay_periods): the optional [timing]

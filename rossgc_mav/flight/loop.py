@@ -27,8 +27,10 @@ from typing import Callable, Sequence
 import numpy as np
 
 from rossgc_mav.artifacts.certificate import Certificate
+from rossgc_mav.artifacts.sampled_certificate import SampledCertificate
 from rossgc_mav.flight.arming import ArmingArbiter
 from rossgc_mav.flight.controller import Controller, deviation
+from rossgc_mav.flight.lifted import LiftedState
 from rossgc_mav.flight.crash_detector import CrashDetector
 from rossgc_mav.flight.land_detector import LandDetection, LandDetector, LandInputs
 from rossgc_mav.flight.log.flightlog import FlightLog
@@ -50,7 +52,9 @@ class ControlLoop:
     controller : Controller (its policy, if any, is engaged by the monitor).
     estimator : the state estimator (InsEkf or StateKf).
     reference : the reference (a PathReference, or in GCS mode the CommandedReference).
-    certificate : gives P (12, 12) and the level c; None only without a policy (then V is not computed).
+    certificate : gives P and the level c; None only without a policy (then V is not computed). Schema 1:
+        V = s^T P s; schema 2 (:class:`SampledCertificate`): V = z^T P z on the lifted state
+        (:class:`rossgc_mav.flight.lifted.LiftedState`).
     log : optional FlightLog; every step writes /estimate, /reference, /control (and /truth).
     log_raw : also log every received MAVLink message on /raw/<NAME>.
     truth : optional callable () -> (12,) simulator truth at the current step (SITL runs).
@@ -66,7 +70,7 @@ class ControlLoop:
     """
 
     def __init__(self, controller: Controller, estimator: Estimator, reference: Reference, *,
-                 certificate: Certificate | None, log: FlightLog | None = None, log_raw: bool = False,
+                 certificate: Certificate | SampledCertificate | None, log: FlightLog | None = None, log_raw: bool = False,
                  truth: Callable[[], np.ndarray] | None = None, keep_history: bool = False,
                  reengage_fraction: float = REENGAGE_FRACTION,
                  announce: Callable[[str, int], None] | None = None, failsafe: Supervisor | None = None,
@@ -79,6 +83,9 @@ class ControlLoop:
             raise ValueError("the land and crash detectors need the arming arbiter")
         self.controller, self.estimator, self.reference = controller, estimator, reference
         self.P = None if certificate is None else np.asarray(certificate.P, dtype=float)
+        # schema 2: V is a function of the lifted state (delay line, rotor thrusts, integrators)
+        self._lifted = (LiftedState(certificate, controller.model.hover_thrust)
+                        if isinstance(certificate, SampledCertificate) else None)
         level = 1.0 if certificate is None else certificate.level
         self.monitor = Monitor(level, nn_available=controller.has_policy, reengage_fraction=reengage_fraction)
         self.log, self.log_raw, self.truth = log, log_raw, truth
@@ -131,13 +138,18 @@ class ControlLoop:
         else:
             ref = self.reference.sample_for(t_s, est)
         s = deviation(est.state, ref.state)
-        V = float(s @ self.P @ s) if self.P is not None else math.nan
+        x = s if self._lifted is None else self._lifted.z(s, self.controller.iota)
+        V = float(x @ self.P @ x) if self.P is not None else math.nan
         decision = self.monitor.update(t_s, 0.0 if self.P is None else V, est.healthy)
         if fs is not None and not fs.decision.allow_nn:
             decision = replace(decision, use_nn=False, mode=f"failsafe: {fs.decision.phase}")
+        motors_off = self.arming is not None and (not self.arming.armed or (landing is not None and landing.idle))
+        self.controller.hold_integrator(motors_off)
         out = self.controller.step(t_s, s, decision.use_nn)
-        if self.arming is not None and (not self.arming.armed or (landing is not None and landing.idle)):
+        if motors_off:
             out = _motors_off(out)
+        if self._lifted is not None:
+            self._lifted.sent(out.thrust_N)
         self._sent_thrust_N, self._sent_ref_vz = float(out.thrust_N.sum()), float(ref.state[8])
         self.steps += 1
         if self.P is not None and V <= self.monitor.level:

@@ -84,7 +84,7 @@ def build_stack(setup: FlightSetup, link: SimulatorLink | None, reference: Refer
                                mag_declination_rad=mag_declination_rad, gps_delay_s=gps_delay_s)
     supervisor = None if failsafe is None else FailsafeSupervisor(arming, commanded=commanded, config=failsafe)
     land = None if link is None else LandDetector(LandDetectorConfig(float(setup.model.hover_thrust.sum())))
-    loop = ControlLoop(Controller(setup.model, setup.K, setup.policy), estimator,
+    loop = ControlLoop(Controller(setup.model, setup.K, setup.policy, Ki=setup.vehicle.integral_gain), estimator,
                        reference if commanded is None else commanded, certificate=setup.certificate, log=log,
                        log_raw=log_raw, truth=truth, keep_history=keep_history, announce=announce,
                        failsafe=supervisor, after_send=() if commanded is None else (commanded,), arming=arming,

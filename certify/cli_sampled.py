@@ -1,0 +1,72 @@
+"""``rossgc certify --sampled``: the schema-2 certificate of the loop as it runs (certify/sampled*.py),
+with the gain designed at the control period (--lqr-weights, 7th weight: integral action) or taken
+from the vehicle file, then the independent check (certify/check_sampled.py)."""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rossgc_mav.core.model import QuadModel, nominal_gain
+from rossgc_mav.core.vehicle import Vehicle
+
+from .check_sampled import check_sampled_certificate
+from .lqi import dlqi_gain, parse_numbers, parse_weights
+from .sampled_pipeline import Region, certificate_from_outcome, certify_sampled
+
+__all__ = ["run_sampled", "parse_region"]
+
+
+def parse_region(text: str | None, vehicle: Vehicle) -> Region:
+    """'angle,yaw,rate,thrust_dev' [rad, rad, rad/s, N]; default 0.1, 0.1, 0.5 and 17 % of m g."""
+    if text is None:
+        return Region(0.1, 0.1, 0.5, 0.17 * vehicle.mass_kg * vehicle.gravity_m_s2)
+    vals = parse_numbers(text, ("angle_rad", "yaw_rad", "rate_rad_s", "thrust_dev_N"), "--region", (4,))
+    if max(vals[:2]) >= 1.5:
+        raise ValueError(f"--region: the angles must stay below 1.5 rad, found {vals[:2]}")
+    return Region(*vals)
+
+
+def run_sampled(args: argparse.Namespace, vehicle: Vehicle) -> int:
+    from .design import write_codesigned_vehicle
+
+    t0 = time.perf_counter()
+    try:
+        region = parse_region(args.region, vehicle)
+        weights = parse_weights(args.lqr_weights) if args.lqr_weights else None
+    except ValueError as e:
+        print(f"rossgc certify: {e}", file=sys.stderr)
+        return 2
+    model = QuadModel.from_vehicle(vehicle)
+    if weights is not None:
+        K, Ki = dlqi_gain(model, weights, vehicle.control_period_s)
+        src = (f"discrete LQ{'I' if Ki is not None else 'R'} at {vehicle.control_period_s:g} s, weights "
+               f"(q_pos, q_ang, q_vel, q_rate, r_T, r_tau{', q_int' if Ki is not None else ''}) = {list(weights)}, "
+               "rossgc certify --sampled")
+        out_toml = Path(args.gains_out or Path(args.vehicle).with_name(f"{vehicle.name}-lqi.toml"))
+    else:
+        K = nominal_gain(vehicle)
+        Ki = None if vehicle.integral_gain is None else np.array(vehicle.integral_gain)
+    out = certify_sampled(vehicle, K, Ki, region, progress=lambda m: print(m, file=sys.stderr))
+    if out.refused:
+        print(f"rossgc certify: {out.refused}; nothing written", file=sys.stderr)
+        return 1
+    if weights is not None:  # the certificate covers the file the gain is written to
+        vehicle = write_codesigned_vehicle(Path(args.vehicle), out_toml, K, {"source": src}, Ki=Ki)
+        print(f"gain written to {out_toml} ({src})")
+    cert = certificate_from_outcome(vehicle, K, Ki, out)
+    rep = check_sampled_certificate(cert, n_samples=args.check_samples, progress=lambda m: print(m, file=sys.stderr))
+    cert = type(cert)(**{**cert.__dict__, "verified": rep.passed, "extra": {**cert.extra, "check": rep.items}})
+    cert.save(args.out)
+    ext = out.level_info["extent_s"]
+    print(f"L = {out.L:.4g} (decrease LMI feasible up to {out.L_margin:.4g}); level set reaches "
+          f"±{min(ext[:3]):.3g} m position, ±{min(ext[3:5]):.3g} rad roll/pitch, ±{ext[5]:.3g} rad yaw, "
+          f"±{min(ext[6:9]):.3g} m/s, ±{min(ext[9:12]):.3g} rad/s (limited by {out.level_info['binding']}); "
+          f"timing {vehicle.control_period_s:g} s, {vehicle.actuation_delay_periods} periods delay, "
+          f"{vehicle.motor_time_constant_s:g} s lag; {time.perf_counter() - t0:.0f} s")
+    print(f"independent check: {'PASS' if rep.passed else 'FAIL'}\n{rep.summary()}")
+    print(f"wrote {args.out} (verified: {str(rep.passed).lower()})")
+    return 0 if rep.passed else 1
