@@ -105,8 +105,8 @@ def z_scale(lif: Lifted, region: Region, model: QuadModel) -> np.ndarray:
     return np.r_[s, [m] * (NU * (lif.timing.delay_periods + 1)), [0.2] * lif.n_int]
 
 
-def certify_sampled(vehicle: Vehicle, K: np.ndarray, Ki: np.ndarray | None, region: Region, L_max: float = 4.0,
-                    L_min: float = 0.01, iters: int = 7, progress=None) -> SampledOutcome:
+def certify_sampled(vehicle: Vehicle, K: np.ndarray, Ki: np.ndarray | None, region: Region, L_max: float = 2.0,
+                    L_min: float = 0.01, iters: int = 6, progress=None) -> SampledOutcome:
     """The largest L whose one-period decrease LMI is feasible (bisection in log L on [L_min, L_max],
     :func:`certify.sampled_lmi.solve_margin`), then the level set: shaped for size at that L (or at
     0.7, 0.5, 0.35 of it when the shaped solve fails), else the margin solve's own P."""
