@@ -5,6 +5,7 @@ import argparse
 import sys
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from rossgc_mav.core.model import nominal_gain
@@ -110,9 +111,11 @@ def run(args: argparse.Namespace) -> int:
         return 1
     cert = out.certificate
     cert.save(args.out)
-    print(f"L* = {cert.lipschitz_bound:.4g}  S* half-widths (pos, ang, vel, rate) = "
-          f"{[round(float(x), 4) for x in out.search.half_widths]}  level c = {cert.level:.4g} "
-          f"({cert.extra['level_info']['binding']})")
+    ext = np.sqrt(cert.level * np.diag(np.linalg.inv(cert.P)))  # what the invariant set reaches, per state
+    print(f"L* = {cert.lipschitz_bound:.4g}; the level set reaches ±{ext[:3].min():.3g} m position, "
+          f"±{ext[3:5].min():.3g} rad roll/pitch, ±{ext[5]:.3g} rad yaw, ±{ext[6:9].min():.3g} m/s, "
+          f"±{ext[9:].min():.3g} rad/s (limited by {cert.extra['level_info']['binding']}); the box S* it lies in: "
+          f"half-widths (pos, ang, vel, rate) = {[round(float(x), 4) for x in out.search.half_widths]}")
     print(f"independent check: {'PASS' if out.check.passed else 'FAIL'}\n{out.check.summary()}")
     print(f"wrote {args.out} (verified: {str(cert.verified).lower()})")
     return 0 if cert.verified else 1
