@@ -12,7 +12,7 @@ from rossgc_mav.core.vehicle import Vehicle
 
 from .check import CheckReport, check_certificate
 from .lmi import solve_lmi_shaped
-from .search import SearchConfig, SearchResult, level_set, search
+from .search import SearchConfig, SearchResult, feasibility, level_set, search
 
 __all__ = ["CertifyOutcome", "certify", "certificate_from_search"]
 
@@ -118,6 +118,19 @@ def certify(vehicle: Vehicle, K: np.ndarray, cfg: SearchConfig, L0: float | None
         rep = check_certificate(cert, n_samples=n_check_samples, progress=progress)
         if rep.passed:
             break
+        failed = ", ".join(n for n, it in rep.items.items() if not it["passed"])
+    for back_off in (0.97, 0.93, 0.88):  # at the search's edge the LMI margin can be too thin for the check
+        if rep.passed or failed != "eq9_negative_definite":
+            break
+        L = res.L * back_off
+        r, b = feasibility(model, K, L, res.half_widths, vehicle.alpha_lower, vehicle.alpha_upper, cfg)
+        if not r.feasible:
+            continue
+        level, info = level_set(model, K, r.P, np.repeat(res.half_widths, 3), L)
+        res.L, res.result, res.bounds = L, r, b
+        info = {**info, "backed_off": f"L lowered to {back_off:g} of the search's: its eq. (9) margin failed the check"}
+        cert = certificate_from_search(vehicle, K, res, cfg, level, info)
+        rep = check_certificate(cert, n_samples=n_check_samples, progress=progress)
         failed = ", ".join(n for n, it in rep.items.items() if not it["passed"])
     # only the independent check may set verified (and never for sampled bounds)
     cert = Certificate(**{**cert.__dict__, "verified": rep.passed,

@@ -316,7 +316,7 @@ def sampled_level(lifted: Lifted, P: np.ndarray, L: float, A_reg, b_reg, names, 
     reach_a = np.sqrt(np.einsum("ij,jk,ik->i", A_reg, Pinv, A_reg))  # max a.z per sqrt(c)
     rs = float(np.sqrt(np.linalg.eigvalsh(Pinv[:N, :N]).max()))
     reach_F = np.sqrt(np.einsum("ij,jk,ik->i", lifted.F, Pinv, lifted.F)) + L * rs
-    c_mot = float(np.min((motor_margin / reach_F) ** 2))
+    c_mot = float(np.min((motor_margin / reach_F) ** 2)) * (1 - 1e-9)  # strictly inside: no round-off
 
     def fits(c):
         return np.all(np.sqrt(c) * reach_a + drift(c) <= b_reg)

@@ -152,5 +152,5 @@ def level_set(model: QuadModel, K: np.ndarray, P: np.ndarray, box_half: np.ndarr
     reach = np.sqrt(np.einsum("ij,jk,ik->i", Acl, Pinv, Acl)) + L * r_s  # per sqrt(c)
     up = v.max_thrust_N - model.hover_thrust
     down = model.hover_thrust - v.min_thrust_N
-    c_sat = float(np.min(np.minimum(up, down) ** 2 / reach ** 2))
+    c_sat = float(np.min(np.minimum(up, down) ** 2 / reach ** 2)) * (1 - 1e-9)  # strictly inside: no round-off
     return min(c_box, c_sat), {"c_box": c_box, "c_saturation": c_sat, "binding": "box" if c_box <= c_sat else "motor limits"}

@@ -139,3 +139,13 @@ def test_jmavsim_vehicle_file_states_its_timing():
     t = timing_of(v)
     assert (t.period_s, t.delay_periods, t.motor_tau_s) == (0.004, 2, 0.005)
     assert Path(v.source).name == "jmavsim-quad.toml"
+
+
+def test_shipped_jmavsim_certificate_passes_and_its_gain_tolerates_the_delay():
+    cert = load_certificate(DATA_ROOT / "certificates" / "jmavsim-quad.json")
+    v = load_vehicle(VEH / "jmavsim-quad-codesign.toml")
+    cert.check_vehicle(v, nominal_gain(v))
+    rep = check_certificate(cert, n_samples=5000, n_bound_samples=300)
+    assert rep.passed, rep.summary()
+    note = rep.notes["sampled_data_linear"]
+    assert (note["delay_periods"], note["motor_tau_s"]) == (2, 0.005) and note["stable"]
