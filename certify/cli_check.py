@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 
-from rossgc_mav.artifacts.certificate import CertificateError, load_certificate
+from rossgc_mav.artifacts.certificate import CertificateError, load_certificate, peek_document
 from rossgc_mav.core.vehicle import VehicleError, load_vehicle
 
 from rossgc_mav.artifacts.sampled_certificate import SCHEMA2, load_sampled_certificate
@@ -23,16 +23,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the report as JSON")
 
 
-def _schema(path: str) -> str | None:
-    try:
-        doc = json.loads(open(path).read())
-    except (OSError, ValueError):
-        return None  # load_certificate names the problem
-    return doc.get("schema") if isinstance(doc, dict) else None
-
-
 def run(args: argparse.Namespace) -> int:
-    if _schema(args.certificate) == SCHEMA2:
+    if (peek_document(args.certificate) or {}).get("schema") == SCHEMA2:
         return _run_sampled(args)
     try:
         cert = load_certificate(args.certificate)

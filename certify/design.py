@@ -13,7 +13,7 @@ from rossgc_mav.core.vehicle import Vehicle, load_vehicle
 
 from .gains import lqr_gain
 from .lqi import dlqi_gain, parse_weights
-from .sampled import timing_of, worst_linear_nn
+from .sampled import spectral_radius, timing_of, worst_linear_nn
 from .search import SearchConfig, feasibility
 
 __all__ = ["CANDIDATES", "design_gains", "max_L_on_box", "read_candidates", "write_codesigned_vehicle"]
@@ -84,7 +84,7 @@ def design_gains(vehicle: Vehicle, cfg: SearchConfig, candidates=CANDIDATES, dis
     table = []
     for w in candidates:
         K = dlqi_gain(model, w, timing.period_s)[0] if discrete else weights_gain(model, w)
-        rho0, _ = worst_linear_nn(model, K, None, timing, 0.0)
+        rho0 = spectral_radius(model, K, None, timing)
         if rho0 >= 1.0:
             table.append({"weights": list(w), "L_on_S0": 0.0, "spectral_radius": rho0, "refused": True})
             say(f"LQR weights {w}: refused, spectral radius {rho0:.5f} >= 1 with the vehicle's timing "

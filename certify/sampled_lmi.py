@@ -89,6 +89,11 @@ class SampledProblem:
         return ent + [R], self.L ** 2 * Es.T @ Es - Eu.T @ Eu
 
 
+def _typical(z_scale: np.ndarray, L: float) -> np.ndarray:
+    """Typical sizes of [z; u_NN]: z_scale, and L |z_scale_s| for u_NN."""
+    return np.r_[z_scale, np.full(NU, max(L, 1e-3) * np.linalg.norm(z_scale[:N]))]
+
+
 def build_problem(lifted: Lifted, bounds: SectorBounds, L: float, z_scale: np.ndarray,
                   kappa: float = KAPPA) -> SampledProblem:
     """The QC data of the lifted loop from structured bounds (12, 16) with channels: one omega_i
@@ -139,7 +144,7 @@ def build_problem(lifted: Lifted, bounds: SectorBounds, L: float, z_scale: np.nd
     ET[:, lifted.sl("T")] = np.eye(NU)
     kr = eps_s + 2 * eps_T
     rem = kr * (eps_s * Es.T @ Es + eps_T * (ET.T @ ET + lifted.V.T @ lifted.V))
-    typ = np.r_[z_scale, np.full(NU, max(L, 1e-3) * np.linalg.norm(z_scale[:N]))]
+    typ = _typical(z_scale, L)
     forms, rows = [], []
     for i in range(N):
         qs = [Q for Q in parts[i] if np.any(Q)]
@@ -195,7 +200,7 @@ def zeta_scales(prob: SampledProblem, z_scale: np.ndarray) -> np.ndarray:
     """(dim,) units of zeta in the SDP: z_scale for z, L |z_scale_s| for u_NN, and for each omega and
     the remainder the size their bound allows at that z (conditioning only; the re-assembly and the
     certificate use SI)."""
-    typ = np.r_[z_scale, np.full(NU, max(prob.L, 1e-3) * np.linalg.norm(z_scale[:N]))]
+    typ = _typical(z_scale, prob.L)
     t2 = typ ** 2  # independent coordinates of typical size: E[form] = sum_j typ_j^2 form_jj
     om = np.sqrt(np.maximum(np.einsum("j,ejj->e", t2, prob.forms), 0.0))
     r = np.sqrt(max(t2 @ np.diag(prob.rem), 0.0) / N)

@@ -12,6 +12,7 @@ import numpy as np
 from rossgc_mav.core.model import QuadModel
 from rossgc_mav.core.vehicle import N_INPUT, N_STATE, Vehicle
 
+from .bounds import SectorBounds
 from .sampled import Lifted, lift, spectral_radius, timing_of
 from .sampled_bounds import centres, jacobian_bounds
 from .sampled_lmi import (SampledResult, build_problem, region_functionals, region_matrix, sampled_level,
@@ -33,9 +34,6 @@ class Region:
     yaw_rad: float
     rate_rad_s: float
     thrust_dev_N: float
-
-    def scaled(self, k: float) -> "Region":
-        return Region(self.angle_rad * k, self.yaw_rad * k, self.rate_rad_s * k, self.thrust_dev_N * k)
 
     def as_dict(self) -> dict:
         return {"angle_rad": self.angle_rad, "yaw_rad": self.yaw_rad, "rate_rad_s": self.rate_rad_s,
@@ -62,16 +60,13 @@ def drift_bound(model: QuadModel, lif: Lifted, P: np.ndarray, region: Region, L:
     Pinv = np.linalg.inv(P)
     M = model.M
     held = lif.V[:, :lif.nz]  # held command as a map of z (+ u_NN when d = 0)
+    nn = L * np.sqrt(np.linalg.eigvalsh(Pinv[:N, :N]).max()) if d == 0 else 0.0  # max |u_NN| over the set
     reach = []
     for k in (1, 2, 3):
         aT = np.zeros(lif.nz)
         aT[lif.sl("T")] = M[k]
         av = M[k] @ held
-        r = max(np.sqrt(aT @ Pinv @ aT), np.sqrt(av @ Pinv @ av))
-        if d == 0:
-            r = np.sqrt(av @ Pinv @ av) + np.linalg.norm(M[k]) * L * np.sqrt(np.linalg.eigvalsh(Pinv[:N, :N]).max())
-            r = max(r, np.sqrt(aT @ Pinv @ aT))
-        reach.append(r)
+        reach.append(max(np.sqrt(aT @ Pinv @ aT), np.sqrt(av @ Pinv @ av) + np.linalg.norm(M[k]) * nn))
     gyro = np.array([abs(I[1] - I[2]) / I[0], abs(I[2] - I[0]) / I[1], abs(I[0] - I[1]) / I[2]]) * R * R
     ang = h * np.array([R * (1 + 2 * np.tan(A)), 2 * R, 2 * R / np.cos(A)])
 
@@ -91,7 +86,7 @@ class SampledOutcome:
     level: float
     level_info: dict
     region: Region
-    bounds: object
+    bounds: SectorBounds | None
     history: list = field(default_factory=list)  # {"L", "step", "feasible", "solve_s"} per solve
     refused: str | None = None  # why nothing was certified
     spectral_radius: float = float("nan")

@@ -118,6 +118,16 @@ _CORE = {"schema", "vehicle", "state_order", "nominal_gain", "alpha_lower", "alp
          "lmi_margin", "assumptions", "verified"}
 
 
+def peek_document(path: str | Path) -> dict | None:
+    """The file's JSON object, or None when it cannot be read as one (the loaders then name why):
+    to tell schema 1 from schema 2 before loading."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    return doc if isinstance(doc, dict) else None
+
+
 def read_document(path: str | Path, schema: str, core: set) -> tuple[dict, str]:
     """(JSON object, source name) of a certificate file with every ``core`` field, the ``schema``
     asked for, the project's state order and a vehicle with its sha256; CertificateError otherwise."""

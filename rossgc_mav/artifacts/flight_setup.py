@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rossgc_mav.artifacts.certificate import Certificate, CertificateError, load_certificate
+from rossgc_mav.artifacts.certificate import Certificate, CertificateError, load_certificate, peek_document
 from rossgc_mav.artifacts.sampled_certificate import SCHEMA2, SampledCertificate, load_sampled_certificate
 from rossgc_mav.artifacts.policy import Policy, PolicyError, check_against_certificate, load_policy
 from rossgc_mav.core import paths
@@ -50,12 +50,9 @@ def default_vehicle(cert_path: str) -> str:
 def _load_sampled(certificate_path, vehicle, K) -> SampledCertificate | None:
     """A schema-2 (sampled-data) certificate, cross-checked with the flown vehicle file: its timing
     (named field by field, before anything it implies), hash, K and K_i; None for another schema."""
-    try:
-        doc = json.loads(Path(certificate_path).read_text())
-    except (OSError, ValueError):
-        return None  # load_certificate names the problem
-    if not (isinstance(doc, dict) and doc.get("schema") == SCHEMA2):
-        return None
+    doc = peek_document(certificate_path)
+    if doc is None or doc.get("schema") != SCHEMA2:
+        return None  # schema 1, or load_certificate names the problem
     timing = doc.get("timing") if isinstance(doc.get("timing"), dict) else {}
     mine = {"period_s": vehicle.control_period_s, "delay_periods": vehicle.actuation_delay_periods,
             "motor_tau_s": vehicle.motor_time_constant_s}

@@ -19,14 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
-from rossgc_mav.core.vehicle import N_INPUT, N_STATE, STATE_ORDER
+from rossgc_mav.core.vehicle import INTEGRATED, N_INPUT, N_STATE, STATE_ORDER
 
 from .certificate import CertificateError, _array, _number, read_document, write_document
 
 __all__ = ["SCHEMA2", "SampledCertificate", "load_sampled_certificate"]
 
 SCHEMA2 = "rossgc-certificate/2"
-INTEGRATED_NAMES = ("x", "y", "z", "psi")
+INTEGRATED_NAMES = tuple(STATE_ORDER[i] for i in INTEGRATED)  # x, y, z, psi
 
 
 @dataclass(frozen=True)

@@ -68,6 +68,7 @@ class Controller:
         if self._Gi is not None and self._Gi.shape != (N_INPUT, len(INTEGRATED)):
             raise ValueError(f"integral gain must have shape ({N_INPUT}, {len(INTEGRATED)}), found {np.shape(Ki)}")
         self._h = float(period_s if period_s is not None else self.vehicle.control_period_s)
+        self._integrated = np.array(INTEGRATED)  # the state errors iota integrates
         self.iota = np.zeros(len(INTEGRATED))  # integrated [x, y, z, psi] error [m s, rad s]
         self._hold = False
 
@@ -100,6 +101,6 @@ class Controller:
         controls[self._outputs] = cmd
         saturated = bool((u != thrust).any())
         if self._Gi is not None and not (saturated or self._hold) and math.isfinite(s.sum()):
-            self.iota = self.iota + self._h * s[list(INTEGRATED)]
+            self.iota = self.iota + self._h * s[self._integrated]
         return ControlOutput(t_s=float(t_s), s=s, u_pd_N=u_pd, u_nn_N=u_nn, thrust_N=thrust, motor_cmd=cmd,
                              controls=controls, saturated=saturated)
