@@ -3,8 +3,9 @@ SET_POSITION_TARGET_LOCAL_NED decoded into commander commands (rossgc_mav.flight
 the queue that carries them to the commander and its verdicts back as answers.
 
 A command the commander judges is answered after its verdict (COMMAND_ACK ACCEPTED / DENIED, the
-reason as STATUSTEXT). Link-level commands (REQUEST_MESSAGE, SET_MESSAGE_INTERVAL,
-REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME_POSITION) and commands we cannot decode are acked at once.
+reason as STATUSTEXT). Link-level commands (REQUEST_MESSAGE, SET_MESSAGE_INTERVAL, GET_MESSAGE_INTERVAL,
+REQUEST_PROTOCOL_VERSION, REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME_POSITION) and commands we cannot
+decode are acked at once; a requested message goes first, then the ACK, as PX4 does.
 Units on the wire: MAVLink's (angles [deg], positions AMSL [m], lat/lon [deg] or [deg 1e7] in
 COMMAND_INT, local NED [m]); commander commands are in the paper frame (NWU [m], yaw [rad]).
 """
@@ -28,8 +29,9 @@ __all__ = ["Reply", "CommandQueue", "CommandService"]
 _MODE_OF_PX4 = {v: k for k, v in PX4_MODES.items()}
 _PX4_MAIN_NAMES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
                    7: "STABILIZED", 8: "RATTITUDE"}
-_LINK_COMMANDS = (mav.MAV_CMD_REQUEST_MESSAGE, mav.MAV_CMD_SET_MESSAGE_INTERVAL,
-                  mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, mav.MAV_CMD_GET_HOME_POSITION)
+_LINK_COMMANDS = (mav.MAV_CMD_REQUEST_MESSAGE, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAV_CMD_GET_MESSAGE_INTERVAL,
+                  mav.MAV_CMD_REQUEST_PROTOCOL_VERSION, mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                  mav.MAV_CMD_GET_HOME_POSITION)
 _GLOBAL_FRAMES = (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
                   mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 _RELATIVE_ALT_FRAMES = (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
@@ -202,10 +204,20 @@ class CommandService:
             name, interval_us = MESSAGE_NAMES.get(msg_id), _finite(p[1], 0.0)
             self._link.counters[f"interval:{name or msg_id}={interval_us:.0f}us"] += 1
             return self._streams.set_interval(name, interval_us)
+        if c == mav.MAV_CMD_GET_MESSAGE_INTERVAL:  # answered with MESSAGE_INTERVAL (its message_id: uint16)
+            if not 0 <= msg_id <= 0xFFFF:
+                return mav.MAV_RESULT_DENIED
+            name = MESSAGE_NAMES.get(msg_id)
+            self._link.counters[f"interval?:{name or msg_id}"] += 1
+            self._link.send(self._link.encoder.message_interval_encode(msg_id, self._streams.interval_us(name)),
+                            peer.addr)
+            return mav.MAV_RESULT_ACCEPTED
         if c == mav.MAV_CMD_REQUEST_MESSAGE:
             name = MESSAGE_NAMES.get(msg_id)
         elif c == mav.MAV_CMD_GET_HOME_POSITION:
             name = "HOME_POSITION"
+        elif c == mav.MAV_CMD_REQUEST_PROTOCOL_VERSION:
+            name = "PROTOCOL_VERSION"
         else:
             name = "AUTOPILOT_VERSION"
         self._link.counters[f"request:{name or msg_id}"] += 1

@@ -12,17 +12,25 @@ and to every peer that has sent to it; replies go back to the asker.
     mission_service.MissionService  MISSION_* (upload, download, clear, progress)
     services.ProtocolServices     PING, TIMESYNC, MAVLink-FTP
     streams.TelemetryStreams      rate-limited telemetry (telemetry.py builds each message)
+    battery.SimulatedBattery      the pack reported in SYS_STATUS / BATTERY_STATUS, loaded by the sent thrusts
+    statustext.TransitionLimiter  at most one "NN engaged/disengaged" per 5 s (the latest state wins)
 
 Per control step the owner calls, in this order:
     commands = face.poll()                    # decoded commander commands (rossgc_mav.flight.commander)
     out = commander.update(t, CommanderInputs(..., commands=commands, landing=...))
     face.answer(out.verdicts)                 # COMMAND_ACK / PARAM_VALUE / STATUSTEXT reasons
     for text in out.events: face.announce(text)
-    face.publish(Telemetry.from_commander(out, state, ...))   # rate-limited streams
+    face.publish(Telemetry.from_commander(out, state, ..., thrust_N=rec.control.thrust_N))  # streams
 ``face.last_heard_s`` (its clock) is when a peer last sent us a message: the failsafe's GCS link
-age (rossgc_mav.flight.failsafe.policy). Link-level requests (REQUEST_MESSAGE, SET_MESSAGE_INTERVAL, parameters,
-mission transfer, PING, TIMESYNC) are answered inside ``poll``. Malformed or unsupported input is counted in
-``face.counters`` and logged, never raised.
+age (rossgc_mav.flight.failsafe.policy). Link-level requests (REQUEST_MESSAGE, SET_/GET_MESSAGE_INTERVAL,
+REQUEST_PROTOCOL_VERSION, parameters, mission transfer, PING, TIMESYNC) are answered inside ``poll``.
+Malformed or unsupported input is counted in ``face.counters`` and logged, never raised.
+
+Battery: each ``publish`` advances the simulated pack to the telemetry's time (the sensor clock) with
+the rotor thrusts it carries (``Telemetry.thrust_N``; without them only the avionics load the pack),
+unless the telemetry brings a battery reading of its own. Announcements: long texts go as MAVLink 2
+STATUSTEXT chunks; "NN engaged" / "NN disengaged" at most once per ``announce_holdoff_s`` of the
+clock (statustext.TransitionLimiter; held ones are counted as ``announce_held``).
 
 Signing (optional, ``signing=SigningConfig(...)``, rossgc_mav.gcs.signing): every frame we send is
 signed; received messages that change what the vehicle does (signing.MUST_BE_SIGNED: commands,
@@ -33,16 +41,19 @@ unsigned. Without ``signing`` nothing is checked (signed frames are read like un
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 
 from pymavlink.dialects.v20 import common as mav
 
 from rossgc_mav.core.geodetic import PX4_SITL_ORIGIN, GeoOrigin
+from rossgc_mav.gcs.battery import BatteryParams, SimulatedBattery
 from rossgc_mav.gcs.commands import CommandQueue, CommandService
 from rossgc_mav.gcs.mission_service import MissionService
 from rossgc_mav.gcs.parameters import ParameterService
 from rossgc_mav.gcs.services import ProtocolServices
 from rossgc_mav.gcs.signing import SigningConfig
+from rossgc_mav.gcs.statustext import TransitionLimiter
 from rossgc_mav.gcs.streams import TelemetryStreams
 from rossgc_mav.gcs.telemetry import Telemetry
 from rossgc_mav.gcs.transport import Transport
@@ -64,18 +75,24 @@ class GcsFace:
     params : PX4-named parameters and values; None: the commander's defaults.
     clock : monotonic time [s] for stream rates, mission retries and ``last_heard_s``.
     signing : see the module docstring; None: no signing.
+    battery : the simulated pack (battery.BatteryParams: PX4's BAT_* defaults, 4S 5000 mAh).
+    announce_holdoff_s : least clock time between two "NN engaged/disengaged" announcements [s].
     """
 
     def __init__(self, bind: str = "127.0.0.1", port: int = 0, targets=DEFAULT_TARGETS,
                  system_id: int = 1, component_id: int = 1, origin: GeoOrigin = PX4_SITL_ORIGIN,
                  params: dict[str, float] | None = None, clock=time.monotonic,
-                 signing: SigningConfig | None = None):
+                 signing: SigningConfig | None = None, battery: BatteryParams | None = None,
+                 announce_holdoff_s: float = 5.0):
         self.system_id, self.component_id, self.origin = system_id, component_id, origin
         self._clock = clock
+        self._battery = SimulatedBattery(battery)
+        self._limiter = TransitionLimiter(announce_holdoff_s)
         self._link = Transport(bind, port, targets, system_id, component_id, signing)
         self.address = self._link.address
-        # rx, malformed, command:<id>, request:<msg>, interval:<msg>=<us>, ignored:<type>, unsupported:<what>,
-        # unanswered, send_error, signing_rejected[:<verdict>:<type>]...: what peers sent and what was dropped
+        # rx, malformed, command:<id>, request:<msg>, interval:<msg>=<us>, interval?:<msg>, ignored:<type>,
+        # unsupported:<what>, unanswered, send_error, signing_rejected[:<verdict>:<type>], announce_held...:
+        # what peers sent and what was dropped or held
         self.counters = self._link.counters
         self.gcs_heartbeats = self._link.gcs_heartbeats  # (system, component) of peers heard
         self._queue = CommandQueue(self._link.announce)
@@ -104,6 +121,7 @@ class GcsFace:
         now = self._clock()
         self._link.receive(now)
         self._missions.tick(now)
+        self._release_announcements(now)
         return self._queue.commands()
 
     def answer(self, verdicts) -> None:
@@ -111,13 +129,27 @@ class GcsFace:
         self._queue.answer(verdicts)
 
     def publish(self, tel: Telemetry) -> None:
-        """Remember ``tel`` and send whichever streams are due (rate limits on the clock)."""
-        self._streams.publish(tel, self._clock())
+        """Remember ``tel`` and send whichever streams are due (rate limits on the clock); the
+        battery is advanced to ``tel.time_s`` unless ``tel`` has one."""
+        if tel.battery is None:
+            tel = dataclasses.replace(tel, battery=self._battery.update(tel.time_s, tel.thrust_N))
+        now = self._clock()
+        self._streams.publish(tel, now)
         self._missions.publish(tel)
+        self._release_announcements(now)
 
     def announce(self, text: str, severity: int = mav.MAV_SEVERITY_INFO) -> None:
-        """STATUSTEXT to everyone (cut to MAVLink's 50 characters)."""
-        self._link.announce(text, severity)
+        """STATUSTEXT to everyone (MAVLink 2 chunks when longer than 50 bytes); "NN engaged/disengaged"
+        rate-limited (module docstring)."""
+        out = self._limiter.offer(text, severity, self._clock())
+        if not out:
+            self.counters["announce_held"] += 1
+        for t, sev in out:
+            self._link.announce(t, sev)
+
+    def _release_announcements(self, now: float) -> None:
+        for t, sev in self._limiter.due(now):
+            self._link.announce(t, sev)
 
     def close(self) -> None:
         self._link.close()

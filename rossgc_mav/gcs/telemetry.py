@@ -8,6 +8,12 @@ their PX4 code paths.
 Frames: Telemetry holds the paper frame (world NWU, body FLU); every message is NED / FRD
 (converted by rossgc_mav.core.frames), positions global via rossgc_mav.core.geodetic.
 Builders are pure: ``builder(encoder, tel, ctx) -> message``, nothing is sent here.
+
+Where PX4 sends a sensor's own reading, we send the estimate's (there is no other source at this
+layer): GPS_RAW_INT carries the estimated position and velocity with the estimate's 1-sigma as the
+accuracies, a 3D fix while the estimate is healthy, and DOP and satellite count unknown (UINT16_MAX,
+UINT8_MAX) since the link does not pass them on; ALTITUDE's monotonic (barometric in PX4) altitude is
+the estimated AMSL one. The battery is the face's simulated pack (rossgc_mav.gcs.battery).
 """
 from __future__ import annotations
 
@@ -18,13 +24,16 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from rossgc_mav.core.frames import FLIP, quat_from_euler, state_to_ned
+from rossgc_mav.core.frames import FLIP, dcm_from_quat, quat_from_euler, state_to_ned
 from rossgc_mav.core.geodetic import GeoOrigin
 from rossgc_mav.flight.commander import CommanderOutput
+from rossgc_mav.gcs.battery import BatteryState
+from rossgc_mav.gcs.extra_messages import MAVLink_protocol_version_message
 
 __all__ = ["Telemetry", "StreamContext", "PX4_MODES", "Builder", "BUILDERS", "heartbeat", "sys_status", "extended_sys_state",
            "attitude", "attitude_quaternion", "local_position_ned", "global_position_int", "vfr_hud",
-           "home_position", "estimator_status", "mission_current", "autopilot_version"]
+           "home_position", "estimator_status", "mission_current", "autopilot_version", "gps_raw_int",
+           "battery_status", "odometry", "altitude", "gps_global_origin", "protocol_version", "NEEDS_NO_TELEMETRY"]
 
 # commander mode -> PX4 (main mode, sub mode); custom_mode = main << 16 | sub << 24
 PX4_MODES = {
@@ -47,6 +56,14 @@ _CAPABILITIES = (mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mav.MAV_PROTOCOL_CA
                  | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                  | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
 _VERSION = (0, 1, 0)  # rossgc-mav version, in AUTOPILOT_VERSION (PX4 encoding, type 255 = release)
+_BATTERY = mav.MAV_SYS_STATUS_SENSOR_BATTERY
+_CHARGE_STATE = {"OK": mav.MAV_BATTERY_CHARGE_STATE_OK, "LOW": mav.MAV_BATTERY_CHARGE_STATE_LOW,
+                 "CRITICAL": mav.MAV_BATTERY_CHARGE_STATE_CRITICAL,
+                 "EMERGENCY": mav.MAV_BATTERY_CHARGE_STATE_EMERGENCY}
+_MAVLINK_VERSIONS = (200, 100, 200)  # PROTOCOL_VERSION: MAVLink 2 now, 1 to 2 understood (100 x major + minor)
+_U8_UNKNOWN, _U16_UNKNOWN, _I16_UNKNOWN = 0xFF, 0xFFFF, 0x7FFF
+# ODOMETRY covariances: indices of the diagonal in a 6 x 6 upper-right triangle, row-major (21 entries)
+_URT = [(i, j) for i in range(6) for j in range(i, 6)]
 
 
 @dataclass(frozen=True)
@@ -61,19 +78,20 @@ class Telemetry:
     certificate_ok: bool
     home_m: np.ndarray  # (3,) NWU
     state_std: np.ndarray | None = None  # (12,) 1-sigma of the estimate, if known (ESTIMATOR_STATUS)
-    battery_voltage_v: float = math.nan  # not measured yet: sent as unknown
-    battery_remaining_pct: int = -1
     mission_current: int = -1
     mission_reached: int = -1
+    thrust_N: np.ndarray | None = None  # (n_rotors,) rotor thrusts sent at this step [N] (the step record's
+    # control.thrust_N; zeros with the motors off); None: not known, the battery sees the avionics only
+    battery: BatteryState | None = None  # None: GcsFace.publish fills in its simulated pack
 
     @classmethod
     def from_commander(cls, out: CommanderOutput, state, estimator_healthy: bool, certificate_ok: bool,
-                       state_std=None) -> "Telemetry":
+                       state_std=None, thrust_N=None) -> "Telemetry":
         return cls(time_s=out.time_s, state=np.asarray(state, float), armed=out.armed, mode=out.mode,
                    landed_state=out.landed_state, estimator_healthy=estimator_healthy,
                    certificate_ok=certificate_ok, home_m=out.home_m, state_std=state_std,
-                   mission_current=out.mission_current,
-                   mission_reached=out.mission_reached)
+                   mission_current=out.mission_current, mission_reached=out.mission_reached,
+                   thrust_N=None if thrust_N is None else np.asarray(thrust_N, float))
 
 
 @dataclass(frozen=True)
@@ -99,12 +117,15 @@ def heartbeat(o: mav.MAVLink, tel: Telemetry, ctx: StreamContext):
 
 def sys_status(o: mav.MAVLink, tel: Telemetry, ctx: StreamContext):
     """Sensors healthy iff the estimator is; PREARM_CHECK healthy iff arming would be accepted
-    (MAVSDK's health and is_armable); battery [mV, %] or unknown."""
+    (MAVSDK's health and is_armable); the battery [mV, cA, %] (healthy while its charge is not low),
+    or unknown without one."""
+    b = tel.battery
+    present = _SENSORS | _PREARM | (_BATTERY if b is not None else 0)
     health = (_SENSORS if tel.estimator_healthy else 0) | (
-        _PREARM if tel.estimator_healthy and tel.certificate_ok else 0)
-    mv = int(tel.battery_voltage_v * 1000) if math.isfinite(tel.battery_voltage_v) else 0xFFFF
-    return o.sys_status_encode(_SENSORS | _PREARM, _SENSORS | _PREARM, health, 0, mv, -1,
-                               tel.battery_remaining_pct, 0, 0, 0, 0, 0, 0)
+        _PREARM if tel.estimator_healthy and tel.certificate_ok else 0) | (
+        _BATTERY if b is not None and b.warning == "OK" else 0)
+    mv, ca, pct = (_U16_UNKNOWN, -1, -1) if b is None else (_millivolts(b), _centiamps(b), b.remaining_pct)
+    return o.sys_status_encode(present, present, health, 0, mv, ca, pct, 0, 0, 0, 0, 0, 0)
 
 
 def extended_sys_state(o: mav.MAVLink, tel: Telemetry, ctx: StreamContext):
@@ -170,6 +191,81 @@ def mission_current(o: mav.MAVLink, tel: Telemetry, ctx: StreamContext):
     return o.mission_current_encode(max(tel.mission_current, 0), ctx.mission_count, state)
 
 
+def gps_raw_int(o: mav.MAVLink, tel: Telemetry, ctx: StreamContext):
+    """GPS_RAW_INT as PX4 sends it, from the estimate (module docstring): fix type (3D while the
+    estimate is healthy, else none), lat/lon [deg 1e7], AMSL altitude [mm] (also as the ellipsoid
+    altitude, as PX4 SITL does), ground speed [cm/s], course over ground [cdeg], DOP and satellites
+    unknown, the estimate's 1-sigma as position [mm] and speed [mm/s] accuracy (0: unknown)."""
+    _, _, vel, _ = state_to_ned(tel.state)
+    lat, lon, alt = _global_int(ctx.origin, tel.state[0:3])
+    fix = mav.GPS_FIX_TYPE_3D_FIX if tel.estimator_healthy else mav.GPS_FIX_TYPE_NO_FIX
+    speed = float(np.hypot(vel[0], vel[1]))
+    cog = int(round(math.degrees(math.atan2(vel[1], vel[0])) % 360.0 * 100)) % 36000
+    h_acc = v_acc = vel_acc = 0
+    if tel.state_std is not None:
+        std = np.asarray(tel.state_std, float)
+        h_acc, v_acc, vel_acc = (_u32(1000.0 * x) for x in (np.hypot(std[0], std[1]), std[2], np.hypot(std[6], std[7])))
+    return o.gps_raw_int_encode(int(tel.time_s * 1e6), fix, lat, lon, alt, _U16_UNKNOWN, _U16_UNKNOWN,
+                                min(int(round(speed * 100)), _U16_UNKNOWN - 1), cog, _U8_UNKNOWN, alt,
+                                h_acc, v_acc, vel_acc, 0, 0)
+
+
+def battery_status(o: mav.MAVLink, tel: Telemetry, ctx: StreamContext):
+    """BATTERY_STATUS as PX4 sends it for a power module (cell voltages unknown: the pack voltage in
+    the first slot [mV]), current [cA], charge drawn [mAh] and energy [hJ], remaining [%], the charge
+    state by BAT_*_THR. Needs ``tel.battery``."""
+    b = tel.battery
+    voltages = [_millivolts(b)] + [_U16_UNKNOWN] * 9
+    return o.battery_status_encode(0, mav.MAV_BATTERY_FUNCTION_ALL, mav.MAV_BATTERY_TYPE_LIPO, _I16_UNKNOWN,
+                                   voltages, _centiamps(b), _i32(b.consumed_mah), _i32(b.energy_j / 100.0),
+                                   b.remaining_pct, 0, _CHARGE_STATE[b.warning], [0, 0, 0, 0],
+                                   mav.MAV_BATTERY_MODE_UNKNOWN, 0)
+
+
+def odometry(o: mav.MAVLink, tel: Telemetry, ctx: StreamContext):
+    """ODOMETRY as PX4 sends its estimate: pose in MAV_FRAME_LOCAL_NED (position [m], quaternion body
+    FRD -> NED), twist in MAV_FRAME_BODY_FRD (velocity [m/s] rotated into the body, body rates
+    [rad/s]); covariances from the estimate's 1-sigma (velocity's rotated into the body), NaN when
+    unknown."""
+    pos, euler, vel, rates = state_to_ned(tel.state)
+    q = quat_from_euler(*map(float, euler))
+    R = dcm_from_quat(q)  # body FRD -> NED
+    v_body = R.T @ vel
+    if tel.state_std is None:
+        pose_cov = vel_cov = [math.nan] * 21
+    else:
+        var = np.asarray(tel.state_std, float) ** 2
+        pose = np.diag(var[0:6])
+        twist = np.zeros((6, 6))
+        twist[:3, :3] = R.T @ np.diag(var[6:9]) @ R
+        twist[3:, 3:] = np.diag(var[9:12])
+        pose_cov, vel_cov = ([float(c[i, j]) for i, j in _URT] for c in (pose, twist))
+    return o.odometry_encode(int(tel.time_s * 1e6), mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_FRD,
+                             *map(float, pos), [float(x) for x in q], *map(float, v_body), *map(float, rates),
+                             pose_cov, vel_cov, 0, mav.MAV_ESTIMATOR_TYPE_AUTOPILOT, 0)
+
+
+def altitude(o: mav.MAVLink, tel: Telemetry, ctx: StreamContext):
+    """ALTITUDE [m]: monotonic and AMSL (both the estimate's AMSL altitude), local (up, from the local
+    origin), relative (above home); terrain and bottom clearance unknown (NaN), as PX4 without a
+    range finder."""
+    _, _, alt = ctx.origin.to_global(tel.state[0:3])
+    return o.altitude_encode(int(tel.time_s * 1e6), float(alt), float(alt), float(tel.state[2]),
+                             float(tel.state[2] - tel.home_m[2]), math.nan, math.nan)
+
+
+def gps_global_origin(o: mav.MAVLink, tel: Telemetry | None, ctx: StreamContext):
+    """The local frame's geodetic origin: lat/lon [deg 1e7], AMSL altitude [mm] (``tel`` may be None)."""
+    lat, lon, alt = _global_int(ctx.origin, np.zeros(3))
+    return o.gps_global_origin_encode(lat, lon, alt, 0 if tel is None else int(tel.time_s * 1e6))
+
+
+def protocol_version(o: mav.MAVLink, tel: Telemetry | None, ctx: StreamContext):
+    """MAVLink 2 (versions 1 to 2 understood); the spec and library hashes are not known (zeros).
+    ``tel`` is not used and may be None."""
+    return MAVLink_protocol_version_message(*_MAVLINK_VERSIONS, [0] * 8, [0] * 8)
+
+
 def autopilot_version(o: mav.MAVLink, tel: Telemetry | None, ctx: StreamContext):
     """Capabilities and version (sent only when asked for; ``tel`` is not used and may be None)."""
     major, minor, patch = _VERSION
@@ -184,12 +280,32 @@ BUILDERS: dict[str, Builder] = {
     "ATTITUDE": attitude, "ATTITUDE_QUATERNION": attitude_quaternion, "LOCAL_POSITION_NED": local_position_ned,
     "GLOBAL_POSITION_INT": global_position_int, "VFR_HUD": vfr_hud, "HOME_POSITION": home_position,
     "ESTIMATOR_STATUS": estimator_status, "MISSION_CURRENT": mission_current,
-    "AUTOPILOT_VERSION": autopilot_version,
+    "AUTOPILOT_VERSION": autopilot_version, "GPS_RAW_INT": gps_raw_int, "BATTERY_STATUS": battery_status,
+    "ODOMETRY": odometry, "ALTITUDE": altitude, "GPS_GLOBAL_ORIGIN": gps_global_origin,
+    "PROTOCOL_VERSION": protocol_version,
 }
+# messages a builder makes without a Telemetry (``tel`` None): sent on request before the first publish
+NEEDS_NO_TELEMETRY = frozenset({"AUTOPILOT_VERSION", "GPS_GLOBAL_ORIGIN", "PROTOCOL_VERSION"})
 
 
 def _time_boot_ms(tel: Telemetry) -> int:
     return int(tel.time_s * 1000) & 0xFFFFFFFF  # uint32 wraps after 49.7 days
+
+
+def _millivolts(b: BatteryState) -> int:
+    return min(max(int(round(b.voltage_v * 1000)), 0), _U16_UNKNOWN - 1)
+
+
+def _centiamps(b: BatteryState) -> int:
+    return min(max(int(round(b.current_a * 100)), 0), _I16_UNKNOWN)
+
+
+def _i32(x: float) -> int:
+    return min(max(int(round(x)), 0), 0x7FFFFFFF)
+
+
+def _u32(x: float) -> int:
+    return min(max(int(round(x)), 0), 0xFFFFFFFF) if math.isfinite(x) else 0
 
 
 def _global_int(origin: GeoOrigin, local_m) -> tuple[int, int, int]:

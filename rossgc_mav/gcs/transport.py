@@ -6,7 +6,10 @@ that are not validly signed and fresh are dropped (counted, the first of each ki
 our own echo, HEARTBEATs (recorded in ``gcs_heartbeats``) and messages addressed to another
 system or component stop here; the rest go to the handler registered for their type.
 Outgoing: replies go to one address, streams and STATUSTEXT to every target and peer, signed when
-signing is on. Nothing here raises on bad input or a failed send: it is counted in ``counters``.
+signing is on. Each destination address is its own link for the MAVLink sequence number: every frame
+sent to it carries the next number, 0 to 255 and round again, so that a ground station that counts the
+gaps (link loss) counts only real losses. Long STATUSTEXT goes as MAVLink 2 chunks (statustext.py).
+Nothing here raises on bad input or a failed send: it is counted in ``counters``.
 """
 from __future__ import annotations
 
@@ -20,6 +23,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mav
 
 from rossgc_mav.gcs.signing import REJECTED, SignatureChecker, SigningConfig, sign_outgoing, signing_timestamp
+from rossgc_mav.gcs.statustext import statustext_chunks
 
 __all__ = ["Peer", "Handler", "Transport"]
 
@@ -27,6 +31,7 @@ log = logging.getLogger(__name__)
 
 _MAX_PEERS = 8
 _MAX_DATAGRAMS_PER_POLL = 256
+_MAX_LINKS = 64  # destinations whose sequence numbers are kept (the least recently sent to is forgotten)
 
 
 @dataclass(frozen=True)
@@ -66,6 +71,8 @@ class Transport:
         if signing is not None:
             sign_outgoing(self.encoder, signing)
         self._handlers: dict[str, Handler] = {}
+        self._seq: dict[tuple, int] = {}  # destination address -> sequence number of its next frame
+        self._statustext_id = 0  # id of the last chunked STATUSTEXT (1 to 65535)
         # rx, malformed, not_for_us, own_echo, ignored:<type>, socket_error, send_error,
         # signing_rejected[:<verdict>:<type>], and the services' own: what peers sent and what was dropped
         self.counters = collections.Counter()
@@ -174,29 +181,42 @@ class Transport:
     # --- sending ----------------------------------------------------------------------------------
     def send(self, msg, addr) -> None:
         """Send ``msg`` (built with ``encoder``) to one address."""
+        addr = tuple(addr)
         try:
-            self._sock.sendto(self._pack(msg), addr)
+            self._sock.sendto(self._pack(msg, addr), addr)
         except OSError as e:
             self.counters["send_error"] += 1
             log.debug("send to %s failed: %s", addr, e)
 
     def broadcast(self, msg) -> None:
-        """Send ``msg`` to every target and every peer, once each."""
-        buf = self._pack(msg)
+        """Send ``msg`` to every target and every peer, once each (packed for each: its own sequence
+        number, and signature)."""
         for addr in dict.fromkeys([*self._targets, *self._peers]):
             try:
-                self._sock.sendto(buf, addr)
+                self._sock.sendto(self._pack(msg, addr), addr)
             except OSError:
                 self.counters["send_error"] += 1
 
     def announce(self, text: str, severity: int = mav.MAV_SEVERITY_INFO) -> None:
-        """STATUSTEXT to everyone (cut to MAVLink's 50 characters)."""
-        self.broadcast(self.encoder.statustext_encode(severity, text.encode("utf-8", "replace")[:50]))
+        """STATUSTEXT to everyone: one message, or MAVLink 2 chunks when longer than 50 bytes."""
+        chunks = statustext_chunks(text)
+        if len(chunks) == 1:
+            self.broadcast(self.encoder.statustext_encode(severity, chunks[0]))
+            return
+        self._statustext_id = self._statustext_id % 0xFFFF + 1
+        for seq, chunk in enumerate(chunks):
+            self.broadcast(self.encoder.statustext_encode(severity, chunk, self._statustext_id, seq))
 
     def close(self) -> None:
         self._sock.close()
 
-    def _pack(self, msg) -> bytes:
+    def _pack(self, msg, addr: tuple) -> bytes:
+        """``msg`` framed for ``addr``: that link's next sequence number (and a fresh signature)."""
+        seq = self._seq.pop(addr, 0)  # re-inserted last: the dict's order is least recently sent first
+        self._seq[addr] = (seq + 1) & 0xFF
+        if len(self._seq) > _MAX_LINKS:
+            del self._seq[next(iter(self._seq))]
+        self.encoder.seq = seq
         if self._checker is not None:  # signing timestamps follow wall time, not just our frame count
             s = self.encoder.signing
             s.timestamp = max(s.timestamp, signing_timestamp(time.time()))
