@@ -29,6 +29,11 @@ flag as a zero command); a heartbeat without the armed flag or the session's end
 at once and drops what is queued. With
 ``gps_delay_s`` each HIL_GPS describes the state that long before its time_usec, which is its
 send time (as jMAVSim stamps it).
+
+First fix (``gps_first_fix_s``, zero by default): no HIL_GPS goes out before that simulated time,
+as jMAVSim sends none before its GPS start time (a real receiver needs seconds to its first fix;
+jMAVSim's first fix comes after about 9.5 s). The autopilot has only the IMU, baro and
+magnetometer until then.
 """
 from __future__ import annotations
 
@@ -263,6 +268,8 @@ class Px4Sim(ThreadedSim):
     actuation_delay_s, gps_delay_s : float
         Simulated time [s] between the state a command answers and its first period acting, and
         the age of the state a GPS fix describes (module docstring); rounded to sensor periods.
+    gps_first_fix_s : float
+        Simulated time [s] of the first HIL_GPS (module docstring); 0: from the start.
     """
 
     THREAD_NAME = "px4-sim"
@@ -270,16 +277,18 @@ class Px4Sim(ThreadedSim):
     def __init__(self, plant: Plant, sensors: SensorModel, transport: Transport = Transport(), *,
                  lockstep: bool = True, sensor_rate_hz: float = 250.0, gps_rate_hz: float = 10.0,
                  heartbeat_timeout_s: float = 3.0, history_s: float = 600.0, spin_s: float = 0.0,
-                 actuation_delay_s: float = 0.0, gps_delay_s: float = 0.0):
+                 actuation_delay_s: float = 0.0, gps_delay_s: float = 0.0, gps_first_fix_s: float = 0.0):
         self.plant = plant
         self.sensors = sensors
         self.steps_per_sensor = max(1, round(1.0 / plant.dt_s / sensor_rate_hz))
         self.sensor_period_s = self.steps_per_sensor * self.plant.dt_s
-        for name, v in (("actuation_delay_s", actuation_delay_s), ("gps_delay_s", gps_delay_s)):
+        for name, v in (("actuation_delay_s", actuation_delay_s), ("gps_delay_s", gps_delay_s),
+                        ("gps_first_fix_s", gps_first_fix_s)):
             if not (np.isfinite(v) and v >= 0.0):
                 raise ValueError(f"{name} must be a finite number >= 0 s, found {v!r}")
         self.actuation_delay_periods = round(actuation_delay_s / self.sensor_period_s)
         self.gps_delay_periods = round(gps_delay_s / self.sensor_period_s)
+        self.gps_first_fix_s = float(gps_first_fix_s)  # no HIL_GPS before this simulated time [s]
         # HIL_ACTUATOR_CONTROLS.controls waiting to act, oldest first (None: no new command that
         # period), and the latest command of the period under way
         self._commands: collections.deque[list | None] = collections.deque([None] * self.actuation_delay_periods)
@@ -364,7 +373,7 @@ class Px4Sim(ThreadedSim):
                               drift=SensorDrift(profile.sensor_errors, rng["sensor_drift"])
                               if profile.sensor_errors else None)
         return cls(plant, sensors, Transport(addr, transport), actuation_delay_s=profile.actuation_delay_s(vehicle),
-                   gps_delay_s=profile.gps_delay_s, **options)
+                   gps_delay_s=profile.gps_delay_s, gps_first_fix_s=profile.gps_first_fix_s, **options)
 
     # --- public API ---------------------------------------------------------------------------
     @property
@@ -483,7 +492,7 @@ class Px4Sim(ThreadedSim):
     def _send_outputs(self) -> None:
         truth = self._truth
         t_us = round(truth.time_s * 1e6)
-        if self._due("gps", truth.time_s):
+        if truth.time_s >= self.gps_first_fix_s - 1e-9 and self._due("gps", truth.time_s):
             self._send_gps(t_us, truth)
         if self._due("state", truth.time_s):
             self._send_state(t_us, truth)

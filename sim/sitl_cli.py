@@ -68,6 +68,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         help="control periods before a command acts (realistic: the vehicle's [timing], default 2)")
     unkind.add_argument("--gps-delay-ms", type=float, default=None, metavar="MS",
                         help="age of the state a GPS fix describes, 0-1000 (realistic: 200)")
+    unkind.add_argument("--gps-first-fix-s", type=float, default=None, metavar="S",
+                        help="simulated time of the first GPS fix, no HIL_GPS before it, 0-600 "
+                             "(realistic: 2; jMAVSim: about 9.5)")
     unkind.add_argument("--wind", type=float, default=None, metavar="M_S",
                         help="mean wind speed [m/s] from a seeded direction, gusts as the profile's "
                              "(realistic: 2 m/s, gusts 0.5 m/s; 0: still air)")
@@ -84,6 +87,8 @@ def profile_from_args(args: argparse.Namespace) -> SimProfile:
         changes["actuation_delay_periods"] = args.actuation_delay
     if args.gps_delay_ms is not None:
         changes["gps_delay_s"] = args.gps_delay_ms / 1000.0
+    if args.gps_first_fix_s is not None:
+        changes["gps_first_fix_s"] = args.gps_first_fix_s
     if args.wind is not None:
         changes["wind"] = dataclasses.replace(pr.wind or WindSpec(), mean_m_s=args.wind) if args.wind else None
     if args.mag_offset_deg is not None:
@@ -113,7 +118,8 @@ def _describe(sim: Px4Sim) -> str:
     """The imperfections in force, as measured on the built simulator."""
     wind = sim.plant.wind
     return (f"actuation delay {sim.actuation_delay_periods} periods, GPS delay "
-            f"{sim.gps_delay_periods * sim.sensor_period_s * 1e3:.0f} ms, wind "
+            f"{sim.gps_delay_periods * sim.sensor_period_s * 1e3:.0f} ms, first fix at {sim.gps_first_fix_s:g} s, "
+            f"wind "
             f"{'none' if wind is None else f'{wind.spec.mean_m_s:g} m/s gusts {wind.spec.gust_m_s:g} m/s'}, "
             f"sensor drift {'on' if sim.sensors.drift else 'off'}, "
             f"ground {'compliant' if sim.plant.contact else 'rigid'}")

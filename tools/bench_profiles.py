@@ -37,7 +37,7 @@ SETTLE_S = 2.0
 
 def variants() -> dict[str, tuple]:
     """name: (SITL profile, GPS delay the estimator is told [s])."""
-    r = REALISTIC
+    r = dataclasses.replace(REALISTIC, gps_first_fix_s=0.0)  # the hover starts in the air: a fix from the start
     one = {
         "actuation delay only": dataclasses.replace(IDEAL, actuation_delay_periods=r.actuation_delay_periods),
         "GPS delay only": dataclasses.replace(IDEAL, gps_delay_s=r.gps_delay_s),

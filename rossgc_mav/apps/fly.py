@@ -1,25 +1,37 @@
 """``rossgc fly``: the built-in SITL and the flight service on loopback, flying the paper's two
 evaluations (§V-A, §V-B) PD-only and PD+NN with the shipped certificate and policy, then a table.
 
+Profiles (--profile, sim/profile.py):
+    realistic  (default) the SITL as unkind as real simulators (two control periods of actuation
+               delay, 200 ms old GPS stamped at send time and told to the estimator, the first fix
+               after 2 s, a 2 m/s wind with gusts, sensor biases, a compliant ground) and the files
+               certified for that loop: certificates/iris-sampled.json (schema 2: 4 ms ZOH, the delay,
+               the motor lag, integral action), its vehicle vehicles/iris-lqi.toml and
+               policies/iris-lqi.npz. Each scenario is a whole flight from the ground
+               (rossgc_mav/flight/scripted.py): disarmed until the estimate has converged, arm, take
+               off to 2 m, hover 3 s, the scenario 2 m up, land, the land detector's disarm.
+    ideal      the paper's runs: from a hover at the reference altitude (state 0, no ground plane),
+               the ideal plant, certificates/iris.json (schema 1) and policies/iris.npz.
+
 Scenarios (each its own simulator on a free 127.0.0.1 port, lockstep, physics 500 Hz, alpha
 drawn uniformly in the vehicle's box every physics step as in the paper):
-    step     (up to 40 s, --step-s) from a hover at the origin (state 0: at the reference altitude, no
-             ground plane below) to [1.4, 0, 0] m. PD-only takes the raw step (the paper's
-             nominal run); PD+NN moves the setpoint along the line through the reference
-             governor (V <= 0.5 c, --governor-fraction) so that the NN stays inside the
+    step     (up to 40 s, --step-s) to [1.4, 0, 0] m from the hover point. PD-only takes the raw
+             step (the paper's nominal run); PD+NN moves the setpoint along the line through the
+             reference governor (V <= 0.5 c, --governor-fraction) so that the NN stays inside the
              certified set (--no-governor gives it the raw step: the monitor then flies PD
              until V <= 0.8 c).
     s-traj   (up to 25 s, --s-traj-s) the Table 6 waypoints through the min-snap trajectory, the target
              being the next sample's position; governed the same way for PD+NN.
-A run ends at its duration or once the path's end is reached and the vehicle has stayed within
-the settling band of it (below 0.1 m/s) for 3 s. Table: settling time (position error stays
-within 2 % of the 1.4 m step to the end: rossgc_mav.apps.experiments, shared with
-tools/evaluate_policy.py), RMS / max / final position error (SITL truth against the final
-target for the step, against the commanded reference for the trajectory), NN fallbacks, % of
-steps with V <= c, when the path's end was reached and how far along the path (lam / lam_end) the
-reference got by the end: the governed S-trajectory, held to V <= 0.5 c about hover points, moves
-slowly (the certified loop regulates to a point; the reference carries no velocity) and needs about
-120 s for the 18 s path, so in 25 s it covers part of it (``--s-traj-s 130`` lets it finish).
+A scenario ends at its duration or once the path's end is reached and the vehicle has stayed within
+the settling band of it (below 0.1 m/s) for 3 s. Table (over the scenario only, from the ground too):
+settling time (position error stays within 2 % of the 1.4 m step to the end: rossgc_mav.apps.experiments,
+shared with tools/evaluate_policy.py), RMS / max / final position error (SITL truth against the final
+target for the step, against the commanded reference for the trajectory), NN fallbacks, % of steps
+with V <= c, when the path's end was reached and how far along the path (lam / lam_end) the
+reference got by the end; from the ground also the altitude estimate's error at touchdown and the
+time from touchdown to the disarm. The governed references wait while V > 0.5 c: in the realistic
+profile's steady wind the integrators and the tilt that hold the wind already put V above c (the
+certificate's model has no wind), so the governed rows stay at their start (``--wind 0`` flies them).
 Writes runs/<UTC time>/<scenario>.mcap, summary.json and the report PNGs (rossgc_mav.apps.report).
 
 Scenarios run two at a time in forked worker processes (the machine's two cores).
@@ -46,6 +58,12 @@ __all__ = ["Scenario", "add_arguments", "fly_scenario", "run", "scenarios"]
 
 GOVERNOR_FRACTION = 0.5
 PHYSICS_RATE_HZ = 500.0  # RK4 at 2 ms: ample for the 0.02 s motor lag, and half the cost of 1 kHz
+FLY_ALTITUDE_M = 2.0  # from the ground: takeoff altitude, where the scenarios are flown [m]
+HOVER_S = 3.0  # held after the takeoff before the scenario starts [s]
+LIFECYCLE_S = 40.0  # sim time allowed on top of a scenario for arming, takeoff, hover and landing [s]
+TOUCHDOWN_Z_M = 0.02  # touchdown: the first step of the landing with the SITL's z at most this [m]
+# the files each profile flies by default: the sampled-data certificate for the loop with its delay
+PROFILE_FILES = {"realistic": ("iris-sampled.json", "iris-lqi.npz"), "ideal": ("iris.json", "iris.npz")}
 
 
 @dataclass(frozen=True)
@@ -75,8 +93,16 @@ def scenarios(short: bool, governor: bool, with_nn: bool, step_s: float = STEP_S
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicle", default=None,
                    help="vehicle TOML (default: the one the certificate names, else vehicles/iris.toml)")
-    p.add_argument("--certificate", default=str(paths.CERTIFICATES / "iris.json"), help="default %(default)s")
-    p.add_argument("--policy", default=str(paths.POLICIES / "iris.npz"), help="default %(default)s")
+    p.add_argument("--profile", choices=tuple(PROFILE_FILES), default="realistic",
+                   help="SITL profile (sim/profile.py; default %(default)s): realistic flies from the ground (arm, "
+                        "take off, the scenario, land, disarm) with delay, GPS delay, wind and biases; ideal is "
+                        "the paper's in-air runs on the ideal plant")
+    p.add_argument("--wind", type=float, default=None, metavar="M_S",
+                   help="mean wind speed [m/s] (gusts as the profile's; 0: still air); default the profile's")
+    p.add_argument("--certificate", default=None,
+                   help="default certificates/" + " or ".join(f"{c} ({k})" for k, (c, _) in PROFILE_FILES.items()))
+    p.add_argument("--policy", default=None,
+                   help="default policies/" + " or ".join(f"{pol} ({k})" for k, (_, pol) in PROFILE_FILES.items()))
     p.add_argument("--out", default=None, help="output directory (default runs/<UTC time>)")
     p.add_argument("--short", action="store_true", help="3 s per scenario (smoke test)")
     p.add_argument("--step-s", type=_positive, default=STEP_S,
@@ -105,6 +131,9 @@ def run(args: argparse.Namespace) -> int:
     from rossgc_mav.artifacts.flight_setup import StartupError, default_vehicle, load_setup
 
     t_wall = time.monotonic()
+    cert_default, policy_default = PROFILE_FILES[args.profile]
+    args.certificate = args.certificate or str(paths.CERTIFICATES / cert_default)
+    args.policy = args.policy or str(paths.POLICIES / policy_default)
     vehicle_path = args.vehicle or default_vehicle(args.certificate)
     cert_path = args.certificate if Path(args.certificate).exists() else None
     policy_path = args.policy if (cert_path and Path(args.policy).exists()) else None
@@ -112,10 +141,6 @@ def run(args: argparse.Namespace) -> int:
         setup = load_setup(vehicle_path, cert_path, policy_path)  # checked once; the workers fly this copy
     except StartupError as e:
         print(f"rossgc fly: refusing to fly: {e}", file=sys.stderr)
-        return 2
-    if cert_path is not None and not hasattr(setup.certificate, "lyapunov"):
-        print(f"rossgc fly: {cert_path} is a sampled-data (schema 2) certificate: fly's model-only evaluations and "
-              "its governor are continuous-time (schema 1); fly it with rossgc sitl + rossgc serve", file=sys.stderr)
         return 2
     if cert_path is None:
         print(f"rossgc fly: {args.certificate} not found: PD only, V not monitored", file=sys.stderr)
@@ -125,8 +150,8 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     todo = scenarios(args.short, governor=not args.no_governor, with_nn=policy_path is not None,
                      step_s=args.step_s, traj_s=args.s_traj_s)
-    jobs = [(sc, setup, out, args.alpha, args.source, args.seed, not args.no_report, args.governor_fraction)
-            for sc in todo]
+    jobs = [(sc, setup, out, args.alpha, args.source, args.seed, not args.no_report, args.governor_fraction,
+             _profile(args.profile, args.wind)) for sc in todo]
     _preload(setup.vehicle)
     if args.jobs > 1 and len(jobs) > 1:
         with mp.get_context("fork").Pool(min(args.jobs, len(jobs))) as pool:
@@ -134,10 +159,24 @@ def run(args: argparse.Namespace) -> int:
     else:
         results = [fly_scenario(*j) for j in jobs]
     (out / "summary.json").write_text(json.dumps(results, indent=1) + "\n")
+    wind = jobs[0][-1].wind
+    print(f"profile {args.profile} (wind {'none' if wind is None else f'{wind.mean_m_s:g} m/s'}); vehicle {setup.vehicle.source}; certificate {cert_path or '-'}; "
+          f"policy {policy_path or '-'}")
     print(_table(results))
     pngs = sum(r["plots"] for r in results)
     print(f"rossgc fly: {len(todo)} logs, {pngs} plots, summary.json in {out} ({time.monotonic() - t_wall:.1f} s)")
     return 0 if all(r["completed"] for r in results) else 1
+
+
+def _profile(name: str, wind_m_s: float | None):
+    """The SITL profile ``name`` (sim/profile.py), its mean wind replaced by wind_m_s [m/s] when given."""
+    from sim.profile import PROFILES
+    from sim.wind import WindSpec
+
+    p = PROFILES[name]
+    if wind_m_s is None:
+        return p
+    return replace(p, wind=replace(p.wind or WindSpec(), mean_m_s=wind_m_s) if wind_m_s else None)
 
 
 def _preload(vehicle) -> None:
@@ -156,44 +195,94 @@ def _preload(vehicle) -> None:
 
 
 def fly_scenario(sc: Scenario, setup, out: Path, alpha: str, source: str, seed: int, plots: bool = True,
-                 governor_fraction: float = GOVERNOR_FRACTION) -> dict:
+                 governor_fraction: float = GOVERNOR_FRACTION, profile=None) -> dict:
     """Fly one scenario with the checked ``setup`` (artifacts.flight_setup.FlightSetup) against its own SITL in this
-    process; log it to <out>/<name>.mcap, plot it to <out>/<name>-report/, return its metrics."""
+    process, on the SITL ``profile`` (a sim.profile.SimProfile; None: ideal, the paper's in-air runs;
+    any other flies from the ground); log it to <out>/<name>.mcap, plot it to <out>/<name>-report/,
+    return its metrics."""
     from sim.plant import AlphaSpec
+    from sim.profile import IDEAL
     from sim.px4_sim import Px4Sim
 
     from rossgc_mav.flight import reference as refmod
     from rossgc_mav.flight.log.flightlog import FlightLog
     from rossgc_mav.flight.stack import build_stack
     from rossgc_mav.links.px4 import Px4Link
-    from rossgc_mav.apps.serve import SENSOR_PERIOD_S
 
     cert = setup.certificate
     gov = refmod.Governor(cert.P, cert.level, governor_fraction) if (sc.governed and cert is not None) else None
-    if sc.kind == "step":
-        ref = refmod.line([0, 0, 0], STEP_TARGET_M, 2.0, governor=gov) if gov else refmod.setpoint(STEP_TARGET_M)
-    else:
-        ref = refmod.trajectory(s_trajectory(), SENSOR_PERIOD_S, governor=gov)
-    sim = Px4Sim.for_vehicle(setup.vehicle, ("127.0.0.1", 0), lockstep=True, seed=seed, alpha=AlphaSpec.parse(alpha),
-                             ground_z_m=None, initial_thrusts_N=setup.model.hover_thrust,
-                             physics_rate_hz=PHYSICS_RATE_HZ)
+    flown = setup if sc.nn else replace(setup, policy=None)
+    sim_profile = profile or IDEAL
+    ground = sim_profile.name != "ideal"
+    if ground:  # from the ground: ground level 0, the vehicle resting on it, disarmed
+        sim = Px4Sim.for_vehicle(setup.vehicle, ("127.0.0.1", 0), lockstep=True, seed=seed,
+                                 alpha=AlphaSpec.parse(alpha), physics_rate_hz=PHYSICS_RATE_HZ, profile=sim_profile)
+    else:  # the paper's runs: from a hover at the reference altitude, no ground plane
+        sim = Px4Sim.for_vehicle(setup.vehicle, ("127.0.0.1", 0), lockstep=True, seed=seed,
+                                 alpha=AlphaSpec.parse(alpha), ground_z_m=None,
+                                 initial_thrusts_N=setup.model.hover_thrust, physics_rate_hz=PHYSICS_RATE_HZ)
     n, e, _ = sim.sensors.earth_field_ned
     link = Px4Link(f"udpout:127.0.0.1:{sim.address[1]}", home=sim.sensors.home)
     log_path = Path(out) / f"{sc.name}.mcap"
     log = FlightLog(log_path)
-    stack = build_stack(setup if sc.nn else replace(setup, policy=None), link, ref, source=source,
-                        mag_declination_rad=math.atan2(e, n), log=log, truth=lambda: sim.truth.state,
-                        keep_history=True)
-    loop = stack.loop
+    common = dict(source=source, mag_declination_rad=math.atan2(e, n), log=log, truth=lambda: sim.truth.state,
+                  keep_history=True)
+    path = _path(sc, gov, FLY_ALTITUDE_M if ground else 0.0)
+    if ground:
+        from rossgc_mav.flight.failsafe.policy import FailsafeConfig
+        from rossgc_mav.flight.scripted import FlightPlan, ScriptedFlight
+
+        may_arm = cert is not None or flown.policy is None  # PD alone needs no certificate
+        made = []
+        stack = build_stack(flown, link, gcs=lambda arming: made.append(ScriptedFlight(
+            arming, path, FlightPlan(FLY_ALTITUDE_M, HOVER_S), certificate_ok=may_arm)) or made[0],
+            failsafe=FailsafeConfig(), gps_delay_s=sim_profile.gps_delay_s, **common)
+        flight, until, duration = made[0], _Landed(made[0], sc.duration_s), sc.duration_s + LIFECYCLE_S
+    else:
+        stack = build_stack(flown, link, path, **common)
+        flight, until, duration = None, _Settled(), sc.duration_s
     sim.start_thread()
     try:
-        summary = stack.service.run(sc.duration_s, wall_timeout_s=300.0, until=_Settled())
+        summary = stack.service.run(duration, wall_timeout_s=300.0, until=until)
     finally:
         sim.stop()
         sim.close()
         log.close()
         link.close()
-    return {**_metrics(sc, loop, summary), "plots": _report(log_path) if plots else 0}
+    return {**_metrics(sc, stack.loop, summary, flight), "profile": sim_profile.name,
+            "plots": _report(log_path) if plots else 0}
+
+
+def _path(sc: Scenario, gov, altitude_m: float):
+    """The scenario's reference, flown altitude_m [m] up: the step (raw for PD, along the line
+    through the governor for PD+NN) or the S-trajectory."""
+    from rossgc_mav.flight import reference as refmod
+    from rossgc_mav.apps.serve import SENSOR_PERIOD_S
+
+    up = np.array([0.0, 0.0, altitude_m])
+    if sc.kind == "step":
+        target = np.asarray(STEP_TARGET_M) + up
+        if gov is None:
+            return refmod.setpoint(target)
+        return refmod.line(up if altitude_m == 0 else None, target, 2.0, governor=gov)
+    return refmod.trajectory(s_trajectory(), SENSOR_PERIOD_S, governor=gov, offset_m=up)
+
+
+class _Landed:
+    """Stop condition of a flight from the ground: the path ends once settled (:class:`_Settled`) or
+    after its duration, the scripted flight lands, and the run ends GROUND_S after the disarm
+    (or at an abort)."""
+
+    GROUND_S = 1.0
+
+    def __init__(self, flight, path_s: float):
+        self.flight, self.path_s, self.settled = flight, path_s, _Settled()
+
+    def __call__(self, rec) -> bool:
+        f = self.flight
+        if f.phase == "path" and (self.settled(rec) or rec.t_s - f.times["path"] >= self.path_s):
+            f.finish()
+        return f.done and rec.t_s - f.times[f.phase] >= self.GROUND_S
 
 
 class _Settled:
@@ -214,27 +303,48 @@ class _Settled:
         return self.since is not None and rec.t_s - self.since >= self.HOLD_S
 
 
-def _metrics(sc: Scenario, loop, summary) -> dict:
+def _metrics(sc: Scenario, loop, summary, flight=None) -> dict:
+    """The table's numbers; with a scripted flight (from the ground) over its path phase, plus the
+    touchdown: estimate altitude error then and the time from it to the disarm."""
     h = loop.history
+    td_err = disarm_s = math.nan
+    if flight is not None:
+        t_path, t_land = flight.times.get("path", math.inf), flight.times.get("landing", math.inf)
+        after = [r for r in h if r.t_s >= t_land]
+        h = [r for r in h if t_path <= r.t_s < t_land] or h[-1:]
+        touch = next((r for r in after if r.truth[2] <= TOUCHDOWN_Z_M), None)
+        if touch is not None:
+            td_err = abs(float(touch.estimate.state[2] - touch.truth[2]))
+            disarm_s = flight.times.get("landed", math.nan) - touch.t_s
     t = np.array([r.t_s for r in h])
     t = t - t[0]
     pos = np.array([r.truth[0:3] for r in h])
     if sc.kind == "step":
-        err = position_error_m(pos, STEP_TARGET_M)
+        err = position_error_m(pos, np.asarray(STEP_TARGET_M) + _flown_offset(flight))
         settle = settling_time_s(t, err, STEP_SIZE_M)
     else:
         err = position_error_m(pos, np.array([r.reference.state[0:3] for r in h]))
         settle = math.nan
     done = next((float(ti) for ti, r in zip(t, h) if r.reference.done), math.nan)
-    lam_end = loop.reference.lam_end
+    ref = loop.reference if flight is None else flight.path
+    lam_end = ref.lam_end
     path_pct = 100.0 if lam_end == 0 else 100.0 * h[-1].reference.lam / lam_end
+    level = loop.monitor.level
+    certified = math.nan if loop.P is None else 100.0 * float(np.mean([r.V <= level for r in h]))
+    completed = summary.stopped_by in ("duration", "condition") and (flight is None or flight.phase == "landed")
     return {"scenario": sc.name, "kind": sc.kind, "controller": "PD+NN" if sc.nn else "PD", "governed": sc.governed,
             "duration_s": float(t[-1]), "settling_s": settle, "rms_error_m": rms(err),
             "max_error_m": float(err.max()), "final_error_m": float(err[-1]), "fallbacks": summary.fallbacks,
-            "certified_pct": 100.0 * summary.certified_fraction, "path_done_s": done,
-            "path_pct": path_pct, "steps": summary.steps,
-            "wall_s": summary.wall_time_s, "completed": summary.stopped_by in ("duration", "condition"),
-            "mode_end": summary.final_mode, "link_drops": summary.link_drops}
+            "certified_pct": certified, "path_done_s": done,
+            "path_pct": path_pct, "steps": summary.steps, "sim_s": summary.sim_time_s,
+            "wall_s": summary.wall_time_s, "completed": completed,
+            "mode_end": summary.final_mode, "link_drops": summary.link_drops,
+            "phase_end": None if flight is None else flight.phase,
+            "touchdown_error_m": td_err, "disarm_after_touchdown_s": disarm_s}
+
+
+def _flown_offset(flight) -> np.ndarray:
+    return np.array([0.0, 0.0, 0.0 if flight is None else FLY_ALTITUDE_M])
 
 
 def _fmt(x, spec: str) -> str:
@@ -245,15 +355,20 @@ def _fmt(x, spec: str) -> str:
 
 def _table(rows: list[dict]) -> str:
     head = (f"{'scenario':<12} {'controller':<10} {'gov':<4} {'settle s':>8} {'rms m':>7} {'max m':>7} "
-            f"{'final m':>7} {'fallbk':>6} {'V<=c %':>7} {'path done s':>11} {'path %':>6} {'sim/wall':>8}")
+            f"{'final m':>7} {'fallbk':>6} {'V<=c %':>7} {'path done s':>11} {'path %':>6} {'td err m':>8} "
+            f"{'disarm s':>8} {'sim/wall':>8}")
     lines = [head, "-" * len(head)]
     for r in rows:
         lines.append(f"{r['kind']:<12} {r['controller']:<10} {'yes' if r['governed'] else 'no':<4} "
                      f"{_fmt(r['settling_s'], '8.2f')} {r['rms_error_m']:7.3f} {r['max_error_m']:7.3f} "
                      f"{r['final_error_m']:7.3f} {r['fallbacks']:6d} {_fmt(r['certified_pct'], '7.1f')} "
-                     f"{_fmt(r['path_done_s'], '11.2f')} {r['path_pct']:6.1f} {r['duration_s'] / r['wall_s']:7.1f}x")
+                     f"{_fmt(r['path_done_s'], '11.2f')} {r['path_pct']:6.1f} {_fmt(r['touchdown_error_m'], '8.3f')} "
+                     f"{_fmt(r['disarm_after_touchdown_s'], '8.2f')} {r['sim_s'] / r['wall_s']:7.1f}x")
     lines.append(f"settle: position error stays below {SETTLING_BAND:.0%} of the step; errors are SITL truth vs the "
                  "final target (step) or the commanded reference (s-traj)")
+    if any(r["phase_end"] is not None for r in rows):
+        lines.append("from the ground: the columns cover the scenario (after arming, takeoff and a hover); td err: the "
+                     "altitude estimate's error at touchdown; disarm: touchdown to the land detector's disarm")
     return "\n".join(lines)
 
 

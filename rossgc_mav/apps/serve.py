@@ -45,6 +45,8 @@ from rossgc_mav.flight.failsafe.policy import GCS_LOSS_ACTIONS, FailsafeConfig
 from rossgc_mav.core.geodetic import GeoOrigin
 from rossgc_mav.links.polling import default_spin_s
 from rossgc_mav.links.px4 import STATE_ALT_MODES
+from rossgc_mav.gcs.param_file import ParamFileError, attach
+from rossgc_mav.gcs.param_table import vehicle_table
 from rossgc_mav.gcs.signing import SigningConfig, SigningError, load_key
 
 __all__ = ["add_arguments", "build_reference", "run"]
@@ -221,6 +223,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trajectory-altitude", type=float, default=0.0, metavar="M",
                    help="fly --trajectory this many metres up (paper z, default 0: the waypoints' own height; "
                         "from the ground, e.g. 2: it climbs first)")
+    p.add_argument("--in-air", action="store_true",
+                   help="take over a vehicle already flying (a simulator started in the air, as the paper's runs): "
+                        "armed from the start, the reference flown at once. Default: a flight from the ground - "
+                        "motors off until the estimate has converged, then arm, take off to the reference's "
+                        "start height (when it is 0.5 m up or more), hover 1 s and fly the reference")
     g.add_argument("--gcs", action="store_true",
                    help="fly what ground stations / APIs command (MAVLink to 127.0.0.1:14550 and :14540, like "
                         "PX4 SITL): arm, takeoff, land, setpoints, missions")
@@ -232,6 +239,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--signing-key", default=None,
                    help="with --gcs: MAVLink 2 signing key file (64 hex digits or base64); commands, setpoints "
                         "and missions must then be signed")
+    p.add_argument("--params", default=None, metavar="FILE",
+                   help="with --gcs: the parameter file (QGroundControl's format), read at start and written after "
+                        "every accepted PARAM_SET (created then if missing); a bad file is refused")
     p.add_argument("--no-failsafe", action="store_true",
                    help="no failsafe (stale data > 0.1 s: PD hold; > 0.5 s or diverged: hover 5 s then land)")
     p.add_argument("--gcs-loss-action", choices=GCS_LOSS_ACTIONS, default="rtl",
@@ -291,6 +301,17 @@ def run(args: argparse.Namespace) -> int:
                 signing = SigningConfig(load_key(args.signing_key))
             except SigningError as e:
                 raise StartupError(str(e)) from None
+        failsafe = None if args.no_failsafe else FailsafeConfig(gcs_loss_action=args.gcs_loss_action)
+        params = vehicle_table(failsafe=failsafe, gps_delay_ms=args.gps_delay_ms) if args.gcs else None
+        if args.params:
+            if not args.gcs:
+                raise StartupError("--params needs --gcs (ground stations set the parameters)")
+            try:
+                loaded = attach(args.params, params)
+            except ParamFileError as e:
+                raise StartupError(f"--params {e}") from None
+            print(f"rossgc serve: parameters {args.params}: " + (", ".join(f"{k}={v:g}" for k, v in loaded.items())
+                                                                 or "none set (written at the first PARAM_SET)"))
     except StartupError as e:
         print(f"rossgc serve: refusing to start: {e}", file=sys.stderr)
         return EXIT_REFUSED
@@ -310,16 +331,19 @@ def run(args: argparse.Namespace) -> int:
         Path(args.log).parent.mkdir(parents=True, exist_ok=True)
         log = FlightLog(args.log)
     announce, gcs = link.send_statustext, None
+    if not args.gcs and not args.in_air:
+        gcs = _scripted_flight(reference, setup)
     if args.gcs:
         from rossgc_mav.gcs.face import GcsFace
         from rossgc_mav.gcs.reference import CommandedReference
 
-        face = GcsFace(bind=gcs_bind, targets=gcs_targets, signing=signing)
+        face = GcsFace(bind=gcs_bind, targets=gcs_targets, signing=signing, params=params)
         announce = face.announce
-        gcs = functools.partial(CommandedReference, face, certificate_ok=setup.certificate is not None)
-    stack = build_stack(setup, link, None if args.gcs else reference, gcs=gcs, source=source,
+        gcs = functools.partial(CommandedReference, face, certificate_ok=setup.certificate is not None,
+                                config=params.commander_config())
+    stack = build_stack(setup, link, None if gcs else reference, gcs=gcs, source=source,
                         mag_declination_rad=declination, gps_delay_s=args.gps_delay_ms * 1e-3,
-                        failsafe=None if args.no_failsafe else FailsafeConfig(gcs_loss_action=args.gcs_loss_action),
+                        failsafe=failsafe,
                         log=log, log_raw=args.log_raw, announce=announce,
                         on_home=on_home and (lambda h, estimator: on_home(h, estimator, announce)))
     print(f"rossgc serve: {args.sim}, {'real time' if args.no_lockstep else 'lockstep'}: waiting for the "
@@ -337,12 +361,27 @@ def run(args: argparse.Namespace) -> int:
           f"{summary.wall_time_s:.2f} s; mode {summary.final_mode}; fallbacks {summary.fallbacks}; "
           f"V<=c {'-' if math.isnan(summary.certified_fraction) else f'{100 * summary.certified_fraction:.1f}'} "
           f"% of steps; drops {summary.link_drops or 0}; dropped samples answered {summary.answered_drops}; "
-          f"stopped by {stopped_by}")
+          f"GPS resets {summary.gps_resets} ({summary.gps_rejected} fixes rejected); stopped by {stopped_by}")
     if summary.steps == 0:
         print(f"rossgc serve: no sensor data from the simulator at {args.sim} in {summary.wall_time_s:.1f} s",
               file=sys.stderr)
         return EXIT_NO_FLIGHT
     return EXIT_NO_FLIGHT if summary.stopped_by in ("link silent", "link closed") else 0
+
+
+TAKEOFF_MIN_M = 0.5  # a reference starting lower than this is flown without a takeoff [m]
+
+
+def _scripted_flight(reference: refmod.PathReference, setup):
+    """The factory of a flight from the ground (rossgc_mav/flight/scripted.py) for ``reference``:
+    arming once the estimate has converged (PD alone needs no certificate), a takeoff to the
+    reference's start height when it is TAKEOFF_MIN_M up or more, 1 s of hover, then the reference."""
+    from rossgc_mav.flight.scripted import FlightPlan, ScriptedFlight
+
+    start_z = float(reference.state_at(0.0)[2])
+    plan = FlightPlan(start_z if start_z >= TAKEOFF_MIN_M else None, hover_s=1.0)
+    may_arm = setup.certificate is not None or setup.policy is None
+    return lambda arming: ScriptedFlight(arming, reference, plan, certificate_ok=may_arm)
 
 
 @contextlib.contextmanager

@@ -316,13 +316,14 @@ def scale_policy(policy_path: str | Path, certificate_path: str | Path, out: str
     """Multiply the last layer of a raw policy by s = min(1, margin * L* / L_LipSDP), recompute
     LipSDP on the result and write it with the certificate's sha256. Raises ValueError (writes
     nothing) if the scaled net's LipSDP bound still exceeds L*."""
-    from rossgc_mav.artifacts.certificate import file_sha256, load_certificate
+    from rossgc_mav.artifacts.certificate import file_sha256
     from rossgc_mav.artifacts.policy import load_policy, save_policy
+    from rossgc_mav.artifacts.sampled_certificate import load_any_certificate
 
     if not 0 < margin < 1:
         raise ValueError(f"margin must lie in (0, 1), found {margin}")
     raw = load_policy(policy_path)
-    cert = load_certificate(certificate_path)
+    cert = load_any_certificate(certificate_path)  # schema 1 or 2: both state K and L
     # The policy was trained in closed loop with one nominal gain: the certificate must be for it.
     K = raw.extra.get("nominal_gain")
     if K is not None and not np.allclose(np.asarray(K, dtype=float), cert.nominal_gain, rtol=1e-9, atol=1e-12):

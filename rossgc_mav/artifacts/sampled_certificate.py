@@ -21,9 +21,9 @@ import numpy as np
 
 from rossgc_mav.core.vehicle import INTEGRATED, N_INPUT, N_STATE, STATE_ORDER
 
-from .certificate import CertificateError, _array, _number, read_document, write_document
+from .certificate import Certificate, CertificateError, _array, _number, load_certificate, peek_document, read_document, write_document
 
-__all__ = ["SCHEMA2", "SampledCertificate", "load_sampled_certificate"]
+__all__ = ["SCHEMA2", "SampledCertificate", "load_any_certificate", "load_sampled_certificate"]
 
 SCHEMA2 = "rossgc-certificate/2"
 INTEGRATED_NAMES = tuple(STATE_ORDER[i] for i in INTEGRATED)  # x, y, z, psi
@@ -118,3 +118,11 @@ def load_sampled_certificate(path: str | Path) -> SampledCertificate:
                               region={k: float(reg[k]) for k in ("angle_rad", "yaw_rad", "rate_rad_s", "thrust_dev_N")},
                               assumptions=str(doc["assumptions"]), verified=doc["verified"],
                               extra={k: v for k, v in doc.items() if k not in _CORE}, source=src)
+
+
+def load_any_certificate(path: str | Path) -> Certificate | SampledCertificate:
+    """A certificate of either schema (the file's ``schema`` field says which); CertificateError
+    naming the file when it is neither."""
+    if (peek_document(path) or {}).get("schema") == SCHEMA2:
+        return load_sampled_certificate(path)
+    return load_certificate(path)

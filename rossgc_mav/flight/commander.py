@@ -15,7 +15,8 @@ Modes (PX4 names, the GCS face maps them to PX4 custom modes):
     TAKEOFF   climb to home + takeoff altitude, then HOLD           (AUTO.TAKEOFF)
     LAND      descend at land speed until disarmed                  (AUTO.LAND)
     MISSION   fly the uploaded waypoints, then HOLD or LAND         (AUTO.MISSION)
-    RTL       go above home at the current altitude, then LAND      (AUTO.RTL)
+    RTL       climb to RTL_RETURN_ALT, go above home, descend to    (AUTO.RTL)
+              RTL_DESCEND_ALT, hover RTL_LAND_DELAY, then LAND
     OFFBOARD  track Setpoint commands; HOLD if they stop            (OFFBOARD)
 Arming is refused (with the reason) unless the estimate has converged (healthy for
 ``arm_converged_s`` with standard deviations below the ``arm_*_std`` limits), the vehicle is still
@@ -44,8 +45,9 @@ from rossgc_mav.core.frames import wrap_pi
 from rossgc_mav.core.trajectory import Trajectory, min_snap
 from rossgc_mav.core.vehicle import N_STATE
 from rossgc_mav.flight.land_detector import LandDetection
+from rossgc_mav.flight.messages import Estimate
 
-__all__ = [
+__all__ = ["inputs_from_estimate", 
     "Arm", "Disarm", "Takeoff", "Land", "Hold", "ReturnToLaunch", "SetMode", "Setpoint", "Goto",
     "Pause", "Resume", "MissionUploaded", "MissionCleared", "SetParam", "Command", "Verdict", "CommanderConfig",
     "CommanderInputs", "CommanderOutput", "Commander", "MODES", "LANDED_STATES",
@@ -165,14 +167,33 @@ class CommanderConfig:
     arm_vel_std_m_s: float = 0.25  # ... velocity ...
     arm_att_std_rad: float = 0.05  # ... and attitude standard deviations at most these
     arm_max_speed_m_s: float = 0.25  # arming needs a vehicle slower than this
+    # RTL (PX4's direct return): climb to rtl_return_alt_m above home when lower, fly above home,
+    # descend to rtl_descend_alt_m above home when higher, hover rtl_land_delay_s, then LAND
+    rtl_return_alt_m: float = 1.0  # PX4 RTL_RETURN_ALT (PX4's default 60 m; 1 m: the RTL as flown before)
+    rtl_descend_alt_m: float = 30.0  # PX4 RTL_DESCEND_ALT [m above home]
+    rtl_land_delay_s: float = 0.0  # PX4 RTL_LAND_DELAY [s]; -1: no landing, HOLD at the descend altitude
+    max_speed_m_s: float = 12.0  # PX4 MPC_XY_VEL_MAX: cap on the peak speed of every move and mission
+    max_climb_m_s: float = 3.0  # PX4 MPC_Z_VEL_MAX_UP: cap on the peak climb rate of a move [m/s]
+    max_descent_m_s: float = 1.5  # PX4 MPC_Z_VEL_MAX_DN: cap on the peak descent rate of a move [m/s]
 
-    # PX4 parameter name -> (field, min, max); the GCS face serves these over PARAM_*.
+    # PX4 parameter name -> (field, min, max): the parameters the commander acts on; the GCS face serves
+    # them over PARAM_* with the read-only ones (rossgc_mav/gcs/param_table.py: types, units, PX4 defaults).
+    # Ranges: PX4's, except MIS_TAKEOFF_ALT, MPC_XY_CRUISE, MPC_LAND_SPEED, COM_DISARM_PRFLT (the ranges
+    # they were flown with: PX4's MPC_XY_CRUISE >= 3 m/s and MPC_LAND_SPEED >= 0.6 m/s exclude the flown
+    # defaults) and MPC_XY_VEL_MAX >= 0.1 (PX4: 0; a move needs a speed).
     PARAMS = {
         "MIS_TAKEOFF_ALT": ("takeoff_alt_m", 0.5, 50.0),
         "MPC_XY_CRUISE": ("cruise_speed_m_s", 0.1, 5.0),
         "MPC_LAND_SPEED": ("land_speed_m_s", 0.1, 2.0),
         "COM_DISARM_PRFLT": ("auto_disarm_s", 1.0, 60.0),
         "COM_DISARM_LAND": ("disarm_land_s", -1.0, 20.0),
+        "COM_OF_LOSS_T": ("offboard_timeout_s", 0.0, 60.0),
+        "RTL_RETURN_ALT": ("rtl_return_alt_m", 0.0, 150.0),
+        "RTL_DESCEND_ALT": ("rtl_descend_alt_m", 2.0, 100.0),
+        "RTL_LAND_DELAY": ("rtl_land_delay_s", -1.0, 300.0),
+        "MPC_XY_VEL_MAX": ("max_speed_m_s", 0.1, 20.0),
+        "MPC_Z_VEL_MAX_UP": ("max_climb_m_s", 0.5, 8.0),
+        "MPC_Z_VEL_MAX_DN": ("max_descent_m_s", 0.5, 4.0),
     }
 
     def params(self) -> dict[str, float]:
@@ -185,7 +206,7 @@ class CommanderConfig:
             raise ValueError(f"unknown parameter {name!r}")
         f, lo, hi = self.PARAMS[name]
         if not (np.isfinite(value) and lo <= value <= hi):
-            raise ValueError(f"parameter {name} = {value} outside [{lo}, {hi}]")
+            raise ValueError(f"{name} = {value:g} outside [{lo:g}, {hi:g}]")  # one STATUSTEXT (<= 50 chars)
         return dataclasses.replace(self, **{f: float(value)})
 
 
@@ -199,6 +220,17 @@ class CommanderInputs:
     failsafe: tuple = ()  # the failsafe's commands (Pause, Resume, Hold, Land, RTL, Disarm): no verdicts
     state_std: np.ndarray | None = None  # (12,) standard deviations of the estimate; None: not known
     landing: LandDetection = field(kw_only=True)  # the land detector's output for this step
+
+
+def inputs_from_estimate(est: Estimate, certificate_ok: bool, commands: tuple, failsafe: tuple,
+                         landing: LandDetection) -> CommanderInputs:
+    """The commander's inputs for the loop's Estimate: its state (zeros while not finite, before the
+    filter converged), health and standard deviations (used even while unhealthy: the arming checks
+    and telemetry need them)."""
+    state = est.state if np.all(np.isfinite(est.state)) else np.zeros(N_STATE)
+    std = np.sqrt(np.maximum(est.cov_diag, 0.0))
+    return CommanderInputs(state, est.healthy, certificate_ok, tuple(commands), failsafe=tuple(failsafe),
+                           state_std=std, landing=landing)
 
 
 @dataclass(frozen=True)
@@ -243,13 +275,34 @@ class _Paused:
     yaw_rad: float
 
 
-def _move(start_m, points_m, t0: float, speed: float, min_s: float, yaw: float, seqs=()) -> _Move:
+_MIN_LEG_M = 0.2  # an RTL climb or descent shorter than this is no leg of its own [m]
+
+
+def _move(start_m, points_m, t0: float, speed: float, min_s: float, yaw: float, seqs=(),
+          climb: float = np.inf, descent: float = np.inf, stops: bool = False, hold_s: float = 0.0) -> _Move:
     """Rest-to-rest min-snap move through ``points_m``; each segment lasts long enough that a
-    7th-order rest-to-rest polynomial peaks at ``speed`` (peak = 35/16 * distance / duration)."""
+    7th-order rest-to-rest polynomial peaks at ``speed`` (peak = 35/16 * distance / duration) and its
+    vertical part at ``climb`` up / ``descent`` down [m/s] (exact for rest-to-rest segments).
+    ``stops``: at rest at every point (one rest-to-rest polynomial per segment, PX4's RTL legs), else
+    passing through them; ``hold_s`` [s]: at rest at the last point this long before the move ends."""
     pts = np.vstack([np.asarray(start_m, float)[None], np.asarray(points_m, float)])
     seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    dur = np.maximum(35.0 / 16.0 * seg / speed, min_s)
-    return _Move(min_snap(pts, t0 + np.concatenate([[0.0], np.cumsum(dur)])), yaw, speed, tuple(seqs))
+    dz = np.diff(pts[:, 2])
+    dur = np.maximum.reduce([35.0 / 16.0 * seg / speed, 35.0 / 16.0 * np.maximum(dz, 0.0) / climb,
+                             35.0 / 16.0 * np.maximum(-dz, 0.0) / descent, np.full(len(seg), min_s)])
+    times = t0 + np.concatenate([[0.0], np.cumsum(dur)])
+    if stops or hold_s > 0.0:
+        legs = [min_snap(pts[k:k + 2], times[k:k + 2]).coeffs for k in range(len(seg))] if stops \
+            else [min_snap(pts, times).coeffs]
+        if hold_s > 0.0:  # a constant last segment
+            rest = np.zeros((1, 3, legs[0].shape[2]))
+            rest[0, :, 0] = pts[-1]
+            legs.append(rest)
+            times = np.append(times, times[-1] + hold_s)
+        traj = Trajectory(times_s=times, coeffs=np.concatenate(legs))
+    else:
+        traj = min_snap(pts, times)
+    return _Move(traj, yaw, speed, tuple(seqs))
 
 
 class Commander:
@@ -453,8 +506,18 @@ class Commander:
         return Verdict(True)
 
     def _rtl(self, t, s) -> Verdict:
-        above = [self._home[0], self._home[1], max(s[2], self._home[2] + 1.0)]
-        self._start_move(t, [above], self._yaw, "LAND")
+        """PX4's direct return, each leg from rest to rest: climb where the vehicle is to RTL_RETURN_ALT
+        above home (when lower), fly above home at that altitude (or the current one, when higher),
+        descend to RTL_DESCEND_ALT above home (when higher), hover RTL_LAND_DELAY, then LAND (-1: HOLD)."""
+        c, home, start = self.config, self._home, self._current_ref_pos(t)
+        alt = max(float(s[2]), home[2] + c.rtl_return_alt_m)
+        points = [[start[0], start[1], alt]] if alt - start[2] > _MIN_LEG_M else []
+        points.append([home[0], home[1], alt])
+        if alt - home[2] > c.rtl_descend_alt_m + _MIN_LEG_M:
+            points.append([home[0], home[1], home[2] + c.rtl_descend_alt_m])
+        delay = c.rtl_land_delay_s
+        self._start_move(t, points, self._yaw, "HOLD" if delay < 0 else "LAND", start=start, stops=True,
+                         hold_s=max(delay, 0.0))
         self._mode = "RTL"
         return Verdict(True)
 
@@ -582,12 +645,14 @@ class Commander:
             events.append(f"reached mission item {self._mission_reached}")
         self._mission_current = self._move.seqs[min(passed, len(self._move.seqs) - 1)]
 
-    def _start_move(self, t, points, yaw, after: str, start=None, seqs=(), speed=None):
-        """Move from the current reference point (or ``start``) through ``points``."""
+    def _start_move(self, t, points, yaw, after: str, start=None, seqs=(), speed=None, stops=False, hold_s=0.0):
+        """Move from the current reference point (or ``start``) through ``points``, at ``speed`` (default
+        MPC_XY_CRUISE), at most MPC_XY_VEL_MAX, climbing / descending at most MPC_Z_VEL_MAX_UP / _DN."""
+        c = self.config
         if start is None:
             start = self._current_ref_pos(t)
-        self._move = _move(start, points, t, speed or self.config.cruise_speed_m_s,
-                           self.config.min_move_s, yaw, seqs)
+        self._move = _move(start, points, t, min(speed or c.cruise_speed_m_s, c.max_speed_m_s), c.min_move_s,
+                           yaw, seqs, climb=c.max_climb_m_s, descent=c.max_descent_m_s, stops=stops, hold_s=hold_s)
         self._after_move = after
 
     def _current_ref_pos(self, t) -> np.ndarray:

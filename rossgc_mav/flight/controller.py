@@ -8,6 +8,12 @@
     controls[motor.output] = cmd                   (16,) actuator channels (HIL_ACTUATOR_CONTROLS)
 
 The thrust curve is the vehicle's (rossgc_mav.core.actuators). No MAVLink here.
+
+Without an estimate to fly on, the command is the descent (:meth:`Controller.descend`): every
+rotor at DESCEND_FRACTION of its hover thrust, no feedback (PX4's Descend without a valid vertical
+velocity also flies a fixed thrust below hover, a "crash landing"). :meth:`Controller.step` gives it
+for a non-finite u (a non-finite estimate or reference); ControlLoop decides when to send it and when
+to send zero thrust instead (on the ground).
 """
 from __future__ import annotations
 
@@ -21,9 +27,15 @@ from rossgc_mav.core.vehicle import INTEGRATED, N_INPUT, N_STATE
 from rossgc_mav.core.actuators import N_CHANNELS
 from rossgc_mav.flight.messages import ControlOutput
 
-__all__ = ["Controller", "deviation"]
+__all__ = ["DESCEND_FRACTION", "Controller", "deviation"]
 
 _YAW = 5
+# Descent without an estimate: each rotor's thrust as a fraction of its hover thrust. The vertical
+# acceleration is then -(1 - DESCEND_FRACTION) g (about -1 m/s^2 for the modelled thrust), down as
+# long as the real thrust is within 10 % of the model's (iris: alpha +-5 %), and the rotors keep
+# their hover balance (no torque from the command). PX4's Descend accelerates at -0.15 m/s^2
+# (FlightTaskDescend); a larger margin here, as the hover thrust is the model's, not a learnt one.
+DESCEND_FRACTION = 0.9
 
 
 def deviation(estimate: np.ndarray, reference: np.ndarray) -> np.ndarray:
@@ -91,16 +103,29 @@ class Controller:
             if out.shape == (N_INPUT,) and math.isfinite(out.sum()):  # a broken output never reaches the motors
                 u_nn = out
         u = self._hover + u_pd + u_nn
-        if not math.isfinite(u.sum()):  # non-finite estimate: hold hover rather than send NaN
-            u = self._hover.copy()
+        if not math.isfinite(u.sum()):  # non-finite estimate (or reference): descend, never send NaN
+            return self.descend(t_s, s, u_pd, u_nn)
+        out = self._command(t_s, s, u_pd, u_nn, u)
+        if self._Gi is not None and not (out.saturated or self._hold) and math.isfinite(s.sum()):
+            self.iota = self.iota + self._h * s[self._integrated]
+        return out
+
+    def descend(self, t_s: float, s: np.ndarray, u_pd: np.ndarray | None = None,
+                u_nn: np.ndarray | None = None) -> ControlOutput:
+        """The descent without an estimate at t_s [s] (module docstring): each rotor at
+        DESCEND_FRACTION of its hover thrust [N], whatever s; the integrator is left as it is.
+        u_pd, u_nn: what the feedback computed, for the record (default zeros)."""
+        zero = self._zero
+        return self._command(t_s, s, zero if u_pd is None else u_pd, zero if u_nn is None else u_nn,
+                             DESCEND_FRACTION * self._hover)
+
+    def _command(self, t_s: float, s: np.ndarray, u_pd: np.ndarray, u_nn: np.ndarray, u: np.ndarray) -> ControlOutput:
+        """Rotor thrusts u (4,) [N] clipped to the motor limits, through the thrust curve, on the channels."""
         thrust = np.minimum(np.maximum(u, self._lo), self._hi)
         cmd = thrust * self._inv_max  # command_from_thrust, inlined: thrust is already in [0, max]
         if self._quadratic:
             cmd = np.sqrt(cmd)
         controls = np.zeros(N_CHANNELS)
         controls[self._outputs] = cmd
-        saturated = bool((u != thrust).any())
-        if self._Gi is not None and not (saturated or self._hold) and math.isfinite(s.sum()):
-            self.iota = self.iota + self._h * s[self._integrated]
         return ControlOutput(t_s=float(t_s), s=s, u_pd_N=u_pd, u_nn_N=u_nn, thrust_N=thrust, motor_cmd=cmd,
-                             controls=controls, saturated=saturated)
+                             controls=controls, saturated=bool((u != thrust).any()))

@@ -36,6 +36,10 @@ class LiftedState:
             parts.append(np.asarray(iota, dtype=float))
         return np.concatenate(parts)
 
+    def rest(self, iota: np.ndarray) -> np.ndarray:
+        """The lifted state after s: [T - T_hover; u_(k-1) .. u_(k-d); iota] (what a reference cannot move)."""
+        return self.z(np.zeros(0), iota)
+
     def sent(self, thrust_N: np.ndarray) -> None:
         """This step's command (rotor thrusts [N], as sent) enters the delay line; the thrusts move
         one period towards the command held now (the one sent d periods ago)."""

@@ -16,7 +16,21 @@ With an arming arbiter (a loop on a simulator link):
 - crash detection (rossgc_mav.flight.crash_detector): a crash cuts the motors through the arbiter
   (latched until the next disarm and arming) and is announced once, CRITICAL;
 - the motor gate: disarmed, or idle on the ground (:attr:`LandDetection.idle`), the step sends zero
-  thrust on every channel (the controller's u_pd / u_nn stay in the record for the log).
+  thrust on every channel (the controller's u_pd / u_nn stay in the record for the log);
+- no estimate to fly on (:func:`usable`: a non-finite state, or a stream the filter needs never
+  fused since its (re)start, e.g. before the first GPS fix) while armed (PX4: without a valid
+  estimate a landed vehicle stays idle, an airborne one descends): on the ground (landed or idle)
+  the motors are off as when disarmed, and stay off until the estimate is back; otherwise the step
+  sends the controller's descent (:meth:`Controller.descend`, each rotor a little below hover;
+  "estimate lost: descending", CRITICAL, once) and tells the land detector that a descent of
+  ``BLIND_DESCENT_M_S`` is commanded, so that a vehicle that does not follow it (on the ground: a
+  start before the first fix) is found in 1/3 s (hit ground) and idles. Armed before its first
+  estimate, a service cannot tell a vehicle on the ground from one it takes over in the air (the
+  land detector starts in the air); the descent is safe for both ("no estimate yet: descending").
+
+A GPS fix measured before the first IMU sample waits for it (:meth:`ControlLoop.measure`): a
+simulator sends the fix of time t before the sensors of t, and the INS filter, which starts at its
+first IMU sample, would drop it as stale (a vehicle taken over in the air has its fix at once).
 """
 from __future__ import annotations
 
@@ -39,9 +53,21 @@ from rossgc_mav.flight.monitor import Monitor, REENGAGE_FRACTION, SEVERITY_INFO,
 from rossgc_mav.flight.ports import AfterSend, Estimator, Reference, Supervisor
 from rossgc_mav.links.px4 import Received
 
-__all__ = ["ControlLoop"]
+__all__ = ["BLIND_DESCENT_M_S", "ControlLoop", "usable"]
 
 _SEVERITY_CRITICAL, _SEVERITY_NOTICE = 2, 5
+# The descent rate [m/s] the land detector is told of while the loop descends without an estimate.
+# Hit ground needs |vz| <= half of it (hit_ground_fraction) for 1/3 s (LNDMC_TRIG_TIME 1 s); in the
+# air the descent accelerates at about 1 m/s^2 (controller.DESCEND_FRACTION), so its |vz| crosses
+# that 0.2 m/s band in 0.2 s at most: a vehicle in the air is not taken for one on the ground.
+BLIND_DESCENT_M_S = 0.2
+
+
+def usable(est: Estimate) -> bool:
+    """Whether an estimate can be flown on: a finite state, and every stream the filter needs fused
+    since its (re)start (a finite ``age_s``: the INS EKF reports an infinite one before its first GPS
+    fix, the state filter before its first state message)."""
+    return math.isfinite(est.age_s) and math.isfinite(float(np.sum(est.state)))
 
 
 class ControlLoop:
@@ -99,6 +125,10 @@ class ControlLoop:
         self._landed: bool | None = None  # last flag given to set_landed
         self._sent_thrust_N = math.nan  # collective thrust sent at the previous step
         self._sent_ref_vz = math.nan  # ... and its reference's vertical velocity
+        self._no_estimate = ""  # armed without a usable estimate: "descending", "on the ground" or ""
+        self._had_estimate = False  # a usable estimate since the vehicle was armed
+        self._imu_seen = False  # an IMU sample has been measured
+        self._early_fix = None  # the newest GPS fix measured before the first IMU sample
         self.events: list[tuple[float, str, int]] = []
         self.steps = 0
         self.certified_steps = 0  # steps with V <= c
@@ -106,13 +136,26 @@ class ControlLoop:
         self._t_ns0: float | None = None
         self._last_t = 0.0
 
+    @property
+    def lifted(self) -> LiftedState | None:
+        """The lifted state a schema-2 certificate's V reads (None for schema 1 or none)."""
+        return self._lifted
+
     # --- inputs ------------------------------------------------------------------------------
     def measure(self, r: Received) -> None:
-        """Feed one decoded message to the estimator (and to the raw log with ``log_raw``)."""
+        """Feed one decoded message to the estimator (and to the raw log with ``log_raw``); a GPS
+        fix before the first IMU sample is fed right after it (module docstring)."""
         if r.kind == "imu":
             self.estimator.on_imu(r.data)
+            if self._early_fix is not None:  # the fix that came just before the first IMU sample
+                fix, self._early_fix = self._early_fix, None
+                self.estimator.on_gps(fix)
+            self._imu_seen = True
         elif r.kind == "gps":
-            self.estimator.on_gps(r.data)
+            if self._imu_seen:
+                self.estimator.on_gps(r.data)
+            else:  # a filter starts at its first IMU sample (the INS EKF drops an earlier fix as stale):
+                self._early_fix = r.data  # the newest waits for it (a simulator sends GPS before IMU)
         elif r.kind == "state":
             self.estimator.on_state(r.data)
         if self.log is not None and self.log_raw and r.msg is not None:
@@ -144,13 +187,19 @@ class ControlLoop:
         if fs is not None and not fs.decision.allow_nn:
             decision = replace(decision, use_nn=False, mode=f"failsafe: {fs.decision.phase}")
         motors_off = self.arming is not None and (not self.arming.armed or (landing is not None and landing.idle))
-        self.controller.hold_integrator(motors_off)
+        flyable = usable(est)
+        descend = self._without_estimate(t_s, est, flyable, motors_off, landing)
+        motors_off = motors_off or (self._no_estimate == "on the ground")
+        self.controller.hold_integrator(motors_off or descend)
         out = self.controller.step(t_s, s, decision.use_nn)
         if motors_off:
             out = _motors_off(out)
+        elif descend:
+            out = self.controller.descend(t_s, s, out.u_pd_N, out.u_nn_N)
         if self._lifted is not None:
             self._lifted.sent(out.thrust_N)
-        self._sent_thrust_N, self._sent_ref_vz = float(out.thrust_N.sum()), float(ref.state[8])
+        self._sent_thrust_N = float(out.thrust_N.sum())
+        self._sent_ref_vz = float(ref.state[8]) if flyable else -BLIND_DESCENT_M_S
         self.steps += 1
         if self.P is not None and V <= self.monitor.level:
             self.certified_steps += 1
@@ -162,6 +211,32 @@ class ControlLoop:
             self.event(t_s, decision.event, decision.severity)
         truth = None if self.truth is None else np.asarray(self.truth(), dtype=float)
         return StepRecord(t_s, est, ref, V, decision, out, truth)
+
+    def _without_estimate(self, t_s: float, est: Estimate, flyable: bool, motors_off: bool,
+                          landing: LandDetection | None) -> bool:
+        """Armed without a usable estimate (module docstring): sets ``_no_estimate`` ("on the ground":
+        motors off; "descending") and announces each change once; True when the step descends."""
+        was = self._no_estimate
+        armed = self.arming is not None and self.arming.armed
+        if not armed:
+            self._no_estimate, self._had_estimate = "", False
+        elif flyable:
+            self._no_estimate, self._had_estimate = "", True
+        elif was == "on the ground" or motors_off or (landing is not None and landing.landed):
+            # on the ground it stays until the estimate is back: without one the land detector cannot
+            # see it (NaN is never still), and with the motors off it does not leave the ground
+            self._no_estimate = "on the ground"
+        else:
+            self._no_estimate = "descending"
+        if self._no_estimate and self._no_estimate != was:
+            why = est.reason or "non-finite estimate"
+            if self._no_estimate == "on the ground":
+                self.event(t_s, f"no estimate on the ground: motors off ({why})", _SEVERITY_NOTICE)
+            elif self._had_estimate:
+                self.event(t_s, f"estimate lost: descending ({why})", _SEVERITY_CRITICAL)
+            else:  # armed before the first estimate: in the air or on the ground, the descent tells
+                self.event(t_s, f"no estimate yet: descending ({why})", SEVERITY_WARNING)
+        return self._no_estimate == "descending"
 
     def _detect(self, t_s: float, est: Estimate) -> LandDetection | None:
         """Land and crash detection for the step at t_s [s] (module docstring)."""

@@ -43,6 +43,7 @@ class EstimatorCounters(Protocol):
     state: int  # state messages received (the service re-requests the stream while it is 0)
     rejected: int  # gated innovations (ServiceSummary.estimator_rejections)
     gps_resets: int  # position and velocity reset to GPS after rejected fixes in a row
+    gps_rejected: int  # GPS fixes beyond the innovation gate
 
 
 class Estimator(Protocol):

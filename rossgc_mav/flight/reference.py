@@ -39,27 +39,49 @@ _GRID = 32  # points per governor grid; two grids resolve (lam_next - lam) / 102
 
 
 class Governor:
-    """Reference governor on V(s) = s^T P s: keep V(estimate - r(lam)) <= fraction * level."""
+    """Reference governor on V = x^T P x: keep V(estimate - r(lam)) <= fraction * level.
+
+    Schema 1: x = s, P is (12, 12). Schema 2: x = z = [s; rest] is the certificate's lifted state
+    (rossgc_mav.flight.lifted) and P is its (n, n) matrix; the reference moves only s, and the rest
+    (rotor thrusts, delay line, integrators) comes from ``bind_rest`` (the loop's, at this step).
+    """
 
     def __init__(self, P: np.ndarray, level: float, fraction: float = GOVERNOR_FRACTION):
         P = np.asarray(P, dtype=float)
-        if P.shape != (N_STATE, N_STATE):
-            raise ValueError(f"P must have shape ({N_STATE}, {N_STATE}), found {P.shape}")
+        if P.ndim != 2 or P.shape[0] != P.shape[1] or P.shape[0] < N_STATE:
+            raise ValueError(f"P must be square with at least {N_STATE} rows (the state first), found {P.shape}")
         if not 0 < fraction <= 1 or not level > 0:
             raise ValueError(f"need level > 0 and fraction in (0, 1], found {level}, {fraction}")
         self.P, self.bound = P, float(level) * float(fraction)
         self._P_pos = P[0:3, 0:3].copy()
+        self._rest: Callable[[], np.ndarray] | None = None
+
+    @property
+    def lifted(self) -> bool:
+        """V is a function of more than the state deviation (a schema-2 certificate's P)."""
+        return self.P.shape[0] > N_STATE
+
+    def bind_rest(self, rest: Callable[[], np.ndarray]) -> None:
+        """Where the lifted state's part after s comes from (n - 12,), read at every advance."""
+        self._rest = rest
+
+    def _x(self, s: np.ndarray) -> np.ndarray:
+        if not self.lifted:
+            return s
+        if self._rest is None:
+            raise RuntimeError("a governor on a lifted P needs bind_rest (the loop's delay line and thrusts)")
+        return np.concatenate([s, self._rest()])
 
     def V(self, estimate: np.ndarray, ref_state: np.ndarray) -> float:
-        s = deviation(estimate, ref_state)
-        return float(s @ self.P @ s)
+        x = self._x(deviation(estimate, ref_state))
+        return float(x @ self.P @ x)
 
     def advance(self, lam: float, lam_next: float, path: "PathReference", estimate: np.ndarray) -> float:
         """Largest lam' in [lam, lam_next] before the first point where V(estimate - r(lam')) exceeds
         the bound, to (lam_next - lam) / 1024 (two grids of _GRID points); lam when V(r(lam)) already
         exceeds it (the reference waits)."""
         r0 = path.state_at(lam)
-        base = deviation(estimate, r0)
+        base = self._x(deviation(estimate, r0))
         Pb = self.P @ base
         V0 = float(base @ Pb)
         if V0 > self.bound:

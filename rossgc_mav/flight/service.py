@@ -47,7 +47,9 @@ class ServiceSummary:
     certified_fraction: float  # steps with V <= c
     final_mode: str
     link_drops: dict = field(default_factory=dict)
-    estimator_rejections: int = 0
+    estimator_rejections: int = 0  # gated innovations of every kind (estimator.counters.rejected)
+    gps_resets: int = 0  # position and velocity reset to GPS after rejected fixes in a row (INS EKF)
+    gps_rejected: int = 0  # GPS fixes beyond the innovation gate (INS EKF; 0 for a filter that does not count them)
     resent_actuators: int = 0
     answered_drops: int = 0  # dropped sensor samples answered with the last safe command (lockstep)
     overruns: int = 0  # HIL_SENSOR samples that arrived while an earlier one was still unanswered
@@ -71,12 +73,14 @@ class FlightService:
     link_timeout_s : stop when nothing arrives for this long [s] (wall clock) after the first message.
     on_home : called once with the link's home (GeoOrigin) as soon as it is known (the first valid
         fix, or at once when the link was given one), before the message that set it is measured.
+    arm_at_start : request the armed state when a run starts (a scripted reference that starts in
+        the air); False when the loop's reference owns arming (GCS mode, a scripted flight).
     """
 
     def __init__(self, link: SimulatorLink, loop: ControlLoop, arming: ArmingArbiter, *, source: str = "sensors",
                  state_rate_hz: float = 50.0, link_timeout_s: float = 5.0,
-                 on_home: Callable[[GeoOrigin], None] | None = None):
-        self.on_home = on_home
+                 on_home: Callable[[GeoOrigin], None] | None = None, arm_at_start: bool = True):
+        self.on_home, self.arm_at_start = on_home, arm_at_start
         self.link, self.loop, self.arming, self.source = link, loop, arming, source
         self.state_rate_hz, self.link_timeout_s = state_rate_hz, link_timeout_s
         self.resent = 0
@@ -95,7 +99,7 @@ class FlightService:
         stats = StepStats()
         self._seen_drops, self._state_requested_at, self._answer_announced = set(), None, False
         gc.freeze()  # the startup heap (numpy, scipy, pymavlink) is never garbage: keep the GC off it
-        self.arming.request(True)
+        self.arming.request(self.arm_at_start)
         self.link.send_heartbeat()
         while not (stopped_by := policy.before_poll() or ("link closed" if self.link.closed else "")):
             if stopped_by := self._consume(self._receive(stats.t_last, policy), stats, policy):
@@ -180,11 +184,12 @@ class FlightService:
 
     # --- stats -------------------------------------------------------------------------------
     def _summary(self, stats: StepStats, stopped_by: str) -> ServiceSummary:
-        loop, mon = self.loop, self.loop.monitor
+        loop, mon, counters = self.loop, self.loop.monitor, self.loop.estimator.counters
         return ServiceSummary(steps=loop.steps, fallbacks=mon.fallbacks, engagements=mon.engagements,
                               certified_fraction=loop.certified_fraction, final_mode=mon.mode,
                               link_drops=dict(self.link.decoder.drops),
-                              estimator_rejections=loop.estimator.counters.rejected, resent_actuators=self.resent,
+                              estimator_rejections=counters.rejected, gps_resets=counters.gps_resets,
+                              gps_rejected=counters.gps_rejected, resent_actuators=self.resent,
                               answered_drops=self.answered_drops,
                               overruns=self.overruns, stopped_by=stopped_by, **stats.timing())
 

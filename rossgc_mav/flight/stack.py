@@ -63,9 +63,10 @@ def build_stack(setup: FlightSetup, link: SimulatorLink | None, reference: Refer
     link : the simulator link, or None for a loop alone (``loop.step`` on recorded measurements:
         no service, arming, land or crash detection, failsafe or GCS).
     reference : what to fly (a PathReference); exactly one of ``reference`` and ``gcs``.
-    gcs : GCS mode: arming arbiter -> the GCS reference (gcs.reference.CommandedReference). It is
-        the loop's reference, its after-send work, the failsafe's commander, and it gets the land
-        detection (``on_landing``) as the failsafe does.
+    gcs : arming arbiter -> a commanded reference that owns arming: GCS mode's
+        (gcs.reference.CommandedReference) or a scripted flight from the ground
+        (flight.scripted.ScriptedFlight). It is the loop's reference, its after-send work, the
+        failsafe's commander, and it gets the land detection (``on_landing``) as the failsafe does.
     source : estimator, a key of estimation.estimators.ESTIMATORS ("sensors" or "state").
     mag_declination_rad : magnetic declination [rad] for the INS EKF; None: set by ``on_home``.
     gps_delay_s : how long before its time stamp a GPS fix was measured [s] (both estimators).
@@ -90,8 +91,24 @@ def build_stack(setup: FlightSetup, link: SimulatorLink | None, reference: Refer
                        failsafe=supervisor, after_send=() if commanded is None else (commanded,), arming=arming,
                        land_detector=land, crash_detector=None if link is None else CrashDetector(),
                        on_landing=tuple(x.on_landing for x in (supervisor, commanded) if x is not None))
+    _bind_governor(loop)
+    if commanded is not None and hasattr(commanded, "on_event"):  # a scripted flight: its events in the log
+        commanded.on_event = loop.event
     service = None
     if link is not None:
         home_hook = None if on_home is None else (lambda home: on_home(home, estimator))
-        service = FlightService(link, loop, arming, source=source, link_timeout_s=link_timeout_s, on_home=home_hook)
+        service = FlightService(link, loop, arming, source=source, link_timeout_s=link_timeout_s, on_home=home_hook,
+                                arm_at_start=commanded is None)
     return FlightStack(loop, service, arming, commanded)
+
+
+def _bind_governor(loop: ControlLoop) -> None:
+    """A governor on a schema-2 certificate's lifted P reads the rest of z (thrusts, delay line,
+    integrators) from this loop; one on a 12-state P against a lifted certificate is refused."""
+    gov = getattr(loop.reference, "governor", None)
+    if gov is None:
+        return
+    if loop.lifted is not None and gov.lifted:
+        gov.bind_rest(lambda: loop.lifted.rest(loop.controller.iota))
+    elif (loop.lifted is not None) != gov.lifted:
+        raise ValueError("the governor's P and the certificate's V differ (schema 1 vs the lifted schema 2)")

@@ -20,12 +20,12 @@ from __future__ import annotations
 import numpy as np
 
 from rossgc_mav.flight.arming import ArmingArbiter
-from rossgc_mav.flight.commander import Commander, CommanderConfig, CommanderInputs, CommanderOutput, Disarm
+from rossgc_mav.flight.commander import (Commander, CommanderConfig, CommanderInputs, CommanderOutput, Disarm,
+                                         inputs_from_estimate)
 from rossgc_mav.flight.land_detector import LandDetection
 from rossgc_mav.gcs.face import GcsFace
 from rossgc_mav.gcs.telemetry import Telemetry
 from rossgc_mav.flight.messages import Estimate, ReferenceSample, StepRecord
-from rossgc_mav.core.vehicle import N_STATE
 
 __all__ = ["CommandedReference"]
 
@@ -49,35 +49,33 @@ class CommandedReference:
         self._received: tuple = ()  # commands of the face's last poll, for the next step
         self._injected: list = []  # commands from the failsafe, given to the commander next step
         self._landing = LandDetection.on_ground(0.0)  # until the loop's first: landed, as disarmed
-        self._unsent: tuple[CommanderOutput, Estimate, np.ndarray] | None = None  # a step whose answers are due
+        self._unsent: tuple[CommanderOutput, CommanderInputs] | None = None  # a step whose answers are due
 
     def sample_for(self, t_s: float, est: Estimate) -> ReferenceSample:
         """The commander's reference (12,) for the loop's Estimate at t_s [s] (state, health and
         covariance are used even while unhealthy: arming checks and telemetry need them)."""
-        state = _finite_state(est)
         received, self._received = self._received, ()
         injected, self._injected = tuple(self._injected), []
         if self.armed and not self.arming.armed:  # the arbiter cut the motors (a crash)
             injected += (Disarm(force=True),)
-        std = np.sqrt(np.maximum(est.cov_diag, 0.0))
-        out = self.commander.update(t_s, CommanderInputs(state, est.healthy, self.certificate_ok, received,
-                                                         failsafe=injected, state_std=std, landing=self._landing))
+        inputs = inputs_from_estimate(est, self.certificate_ok, received, injected, self._landing)
+        out = self.commander.update(t_s, inputs)
         self.arming.request(out.armed)
-        self.last, self._unsent = out, (out, est, std)
+        self.last, self._unsent = out, (out, inputs)
         return ReferenceSample(t_s, np.asarray(out.reference, dtype=float), 0.0, False)
 
     def after_send(self, rec: StepRecord) -> None:
         """The face's socket work, off the sensor -> actuator window: answer the step's commands,
         announce its events, publish telemetry, then poll for the commands of the next step."""
         if self._unsent is not None:
-            out, est, std = self._unsent
+            out, inputs = self._unsent
             self._unsent = None
             self.face.answer(out.verdicts)  # (the failsafe's own commands get no verdict, no ACK)
             for e in out.events:
                 self.face.announce(e)
-            healthy = est.healthy and (out.armed or out.estimate_converged)
-            self.face.publish(Telemetry.from_commander(out, _finite_state(est), healthy, self.certificate_ok,
-                                                       state_std=std))
+            healthy = inputs.estimator_healthy and (out.armed or out.estimate_converged)
+            self.face.publish(Telemetry.from_commander(out, inputs.state, healthy, self.certificate_ok,
+                                                       state_std=inputs.state_std, thrust_N=rec.control.thrust_N))
         self._received = self.face.poll()  # (the face drops, and counts, commands never answered)
 
     @property
@@ -105,7 +103,3 @@ class CommandedReference:
     def close(self) -> None:
         self.face.close()
 
-
-def _finite_state(est: Estimate) -> np.ndarray:
-    """The estimate's (12,) state, zeros while it is not finite (before the filter converged)."""
-    return est.state if np.all(np.isfinite(est.state)) else np.zeros(N_STATE)

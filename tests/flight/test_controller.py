@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from rossgc_mav.flight.controller import Controller, deviation
+from rossgc_mav.flight.controller import DESCEND_FRACTION, Controller, deviation
 
 from rossgc_mav.core.actuators import command_from_thrust, thrust_from_command
 from rossgc_mav.core.model import QuadModel, nominal_gain
@@ -69,13 +69,28 @@ def test_saturation_and_thrust_curve_inverse(model, vehicle):
     np.testing.assert_allclose(thrust_from_command(vehicle, command_from_thrust(vehicle, T)), T)
 
 
-def test_nonfinite_estimate_holds_hover(model, vehicle):
-    c = Controller(model, nominal_gain(vehicle))
+def test_nonfinite_estimate_descends_below_hover_and_leaves_the_integrator(model, vehicle):
+    """A NaN in the deviation: every rotor at DESCEND_FRACTION of hover (never NaN, never hover),
+    the integrator untouched; descend() gives the same command for any s."""
+    Ki = np.zeros((4, 4))
+    Ki[0, 2] = -0.5  # collective thrust per integrated height error [N / (m s)]
+    c = Controller(model, nominal_gain(vehicle), Ki=Ki)
     est = np.zeros(12)
+    est[2] = 1.0
+    c.step(0.0, deviation(est, np.zeros(12)), use_nn=False)
+    iota = c.iota.copy()
+    assert np.abs(iota).max() > 0
     est[0] = np.nan
-    out = c.step(0.0, deviation(est, np.zeros(12)), use_nn=False)
-    assert np.all(np.isfinite(out.controls))
-    np.testing.assert_allclose(out.thrust_N, vehicle.hover_thrust_N)
+    out = c.step(0.004, deviation(est, np.zeros(12)), use_nn=False)
+    assert np.all(np.isfinite(out.controls)) and not out.saturated
+    np.testing.assert_allclose(out.thrust_N, DESCEND_FRACTION * model.hover_thrust)
+    assert out.thrust_N.sum() < 0.95 * model.hover_thrust.sum()
+    np.testing.assert_array_equal(c.iota, iota)
+    np.testing.assert_allclose(out.motor_cmd, command_from_thrust(vehicle, DESCEND_FRACTION * model.hover_thrust))
+    np.testing.assert_array_equal(out.controls[[m.output for m in vehicle.motors]], out.motor_cmd)
+    far = c.descend(0.008, np.full(12, 5.0))
+    np.testing.assert_array_equal(far.thrust_N, out.thrust_N)
+    np.testing.assert_array_equal(c.iota, iota)
 
 
 def test_output_index_and_linear_curve_come_from_the_vehicle_file():

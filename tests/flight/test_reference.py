@@ -112,6 +112,33 @@ def test_governed_step_keeps_the_closed_loop_inside_the_level_set(model, vehicle
     assert smp.done and abs(x[0] - 1.4) < 0.1
 
 
+def test_governor_on_a_lifted_P_reads_the_rest_of_the_state_from_its_binding(lyap):
+    """Schema 2: V = z^T P z with z = [s; rest]. A rest coupled to the position makes the same
+    step leave the bound sooner; the reference moves only s (the rest is read, never moved); without
+    a binding the governor refuses to guess."""
+    P12, c = lyap
+    n = 16
+    P = np.zeros((n, n))
+    P[:12, :12] = P12
+    P[12:, 12:] = np.eye(4) * 10 * P12[0, 0]
+    P[0, 12] = P[12, 0] = 0.3 * P12[0, 0]
+    assert np.all(np.linalg.eigvalsh(P) > 0)
+    est = np.zeros(12)
+    plain = ref.Governor(P12, c, fraction=0.5).advance(0.0, 1.4, ref.line([0, 0, 0], [1.4, 0, 0], 1.0), est)
+    lifted = ref.Governor(P, c, fraction=0.5)
+    path = ref.line([0, 0, 0], [1.4, 0, 0], 1.0, governor=lifted)
+    with pytest.raises(RuntimeError, match="bind_rest"):
+        lifted.advance(0.0, 1.4, path, est)
+    rest = np.zeros(4)
+    lifted.bind_rest(lambda: rest)
+    assert lifted.lifted and lifted.advance(0.0, 1.4, path, est) == pytest.approx(plain, abs=1.4 / 1024)
+    rest[0] = -0.05  # s_x = -lam along the step: V grows by 10 P00 0.05^2 + 2 * 0.3 * 0.05 * lam * P00
+    got = lifted.advance(0.0, 1.4, path, est)
+    assert got < plain - 0.01
+    z = np.r_[deviation(est, path.state_at(got)), rest]
+    assert z @ P @ z <= lifted.bound * (1 + 1e-12) and lifted.V(est, path.state_at(got)) == pytest.approx(z @ P @ z)
+
+
 def test_bad_inputs_rejected():
     with pytest.raises(ValueError, match="3 finite"):
         ref.setpoint([1, 2])

@@ -16,6 +16,9 @@ from rossgc_mav.gcs.face import GcsFace
 from rossgc_mav.gcs.reference import CommandedReference
 
 
+SENT = SimpleNamespace(control=SimpleNamespace(thrust_N=np.zeros(4)))  # the step record's part the face reads
+
+
 def _estimate(t_s):
     return Estimate(t_s, np.zeros(12), np.full(12, 1e-4), True, 0.0, "")
 
@@ -41,18 +44,18 @@ def test_a_command_takes_effect_at_the_step_after_it_arrived():
         gcs.setblocking(False)
         try:
             ref.sample_for(0.000, _estimate(0.000))
-            ref.after_send(None)  # (the exchange reads nothing of the step record)
+            ref.after_send(SENT)  # (the exchange reads only the thrusts sent: the battery)
             gcs.sendto(enc.command_long_encode(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
                        .pack(enc), face.address)
             time.sleep(0.05)
             ref.sample_for(0.004, _estimate(0.004))  # the command is waiting on the socket: not read in the window
             assert not ref.armed and not link.armed
-            ref.after_send(None)  # ... read here, after the send
+            ref.after_send(SENT)  # ... read here, after the send
             ref.sample_for(0.008, _estimate(0.008))
             assert ref.armed and link.armed  # the arbiter passed the commander's state on
             time.sleep(0.05)
             assert _acks(gcs) == []  # answered only after the send
-            ref.after_send(None)
+            ref.after_send(SENT)
             time.sleep(0.05)
             acks = _acks(gcs)
         finally:

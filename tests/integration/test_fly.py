@@ -1,4 +1,6 @@
-"""rossgc fly, shortened: built-in SITL + service on loopback, all scenarios, table, logs, plots."""
+"""rossgc fly, shortened: built-in SITL + service on loopback, all scenarios, table, logs, plots; the
+ideal profile (the paper's in-air runs) on stand-in files, the realistic default from the ground on the
+shipped ones."""
 import json
 
 import pytest
@@ -18,8 +20,8 @@ def files(vehicle, tmp_path_factory):
 
 def test_fly_short_flies_every_scenario_and_writes_logs_and_plots(vehicle, files, tmp_path, capsys):
     cert, pol = files
-    rc = cli.main(["fly", "--short", "--vehicle", vehicle.source, "--certificate", str(cert), "--policy", str(pol),
-                   "--out", str(tmp_path)])
+    rc = cli.main(["fly", "--short", "--profile", "ideal", "--vehicle", vehicle.source, "--certificate", str(cert),
+                   "--policy", str(pol), "--out", str(tmp_path)])
     out = capsys.readouterr().out
     assert rc == 0
     rows = [ln.split() for ln in out.splitlines() if ln.startswith(("step ", "s-traj "))]
@@ -43,7 +45,7 @@ def test_fly_short_flies_every_scenario_and_writes_logs_and_plots(vehicle, files
 
 def test_fly_without_policy_flies_pd_only(vehicle, files, tmp_path, capsys):
     cert, _ = files
-    rc = cli.main(["fly", "--short", "--no-report", "--jobs", "1", "--vehicle", vehicle.source,
+    rc = cli.main(["fly", "--short", "--profile", "ideal", "--no-report", "--jobs", "1", "--vehicle", vehicle.source,
                    "--certificate", str(cert), "--policy", str(tmp_path / "missing.npz"), "--out", str(tmp_path)])
     captured = capsys.readouterr()
     assert rc == 0 and "PD only" in captured.err
@@ -52,7 +54,7 @@ def test_fly_without_policy_flies_pd_only(vehicle, files, tmp_path, capsys):
 
 def test_fly_scenario_lengths_are_options(vehicle, files, tmp_path, capsys):
     cert, pol = files
-    rc = cli.main(["fly", "--no-report", "--step-s", "1", "--s-traj-s", "2", "--vehicle", vehicle.source,
+    rc = cli.main(["fly", "--profile", "ideal", "--no-report", "--step-s", "1", "--s-traj-s", "2", "--vehicle", vehicle.source,
                    "--certificate", str(cert), "--policy", str(pol), "--out", str(tmp_path)])
     assert rc == 0
     steps = {r["scenario"]: r["steps"] for r in json.loads((tmp_path / "summary.json").read_text())}
@@ -68,3 +70,28 @@ def test_fly_refuses_a_certificate_for_another_vehicle(vehicle, tmp_path, capsys
                      "--out", str(tmp_path)]) == 2
     assert "another vehicle file" in capsys.readouterr().err
     assert not list(tmp_path.glob("*.mcap"))
+
+
+def test_fly_realistic_default_arms_takes_off_flies_lands_and_disarms_every_scenario(tmp_path, capsys):
+    """The default: the realistic SITL (delay, GPS delay, wind, biases, compliant ground), from the
+    ground with the shipped sampled-data certificate, its vehicle and policy."""
+    rc = cli.main(["fly", "--short", "--no-report", "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert rc == 0 and "profile realistic" in out and "iris-sampled.json" in out
+    rows = [ln.split() for ln in out.splitlines() if ln.startswith(("step ", "s-traj "))]
+    assert [(r[0], r[1]) for r in rows] == [("step", "PD"), ("step", "PD+NN"), ("s-traj", "PD"), ("s-traj", "PD+NN")]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    for r in summary:
+        assert r["profile"] == "realistic" and r["completed"] and r["phase_end"] == "landed", r
+        assert r["duration_s"] == pytest.approx(3.0, abs=0.01)  # the columns cover the scenario only
+        assert r["touchdown_error_m"] < 0.1
+        # PX4's stages: LNDMC_TRIG_TIME 1 s, then COM_DISARM_LAND 2 s, from the detector's first still step
+        assert 2.9 < r["disarm_after_touchdown_s"] < 3.3
+    by = {r["scenario"]: r for r in summary}
+    assert by["step_pd"]["final_error_m"] < 0.7  # the raw step: more than half of it in 3 s
+    log = read_log(tmp_path / "step_pd.mcap")
+    truth = [m["state"] for _, m in log["/truth"]]
+    assert truth[0][2] == pytest.approx(0.0, abs=0.05) and max(s[2] for s in truth) > 1.7  # ground, up, down
+    assert truth[-1][2] == pytest.approx(0.0, abs=0.05)
+    motors = [m["thrust_N"] for _, m in log["/control"]]
+    assert all(sum(m) == 0 for m in motors[:10]) and sum(motors[-1]) == 0  # disarmed: zero at both ends

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from rossgc_mav.flight.commander import Arm, CommanderConfig, SetMode, SetParam, Setpoint, Takeoff, Verdict
+from rossgc_mav.flight.commander import Arm, SetMode, SetParam, Setpoint, Takeoff, Verdict
+from rossgc_mav.gcs.param_table import vehicle_table
 from rossgc_mav.gcs.face import GcsFace
 from rossgc_mav.gcs.telemetry import PX4_MODES, Telemetry
 from rossgc_mav.core.geodetic import PX4_SITL_ORIGIN
@@ -253,7 +254,7 @@ def test_parameters_list_read_and_set(link):
     time.sleep(0.05)
     face.poll()
     values = {m.param_id: m.param_value for m in peer.drain(0.2) if m.get_type() == "PARAM_VALUE"}
-    assert values["MIS_TAKEOFF_ALT"] == pytest.approx(2.5) and len(values) == len(CommanderConfig.PARAMS)
+    assert values["MIS_TAKEOFF_ALT"] == pytest.approx(2.5) and len(values) == len(vehicle_table())
     peer.send(peer.mav.param_set_encode(1, 1, b"MIS_TAKEOFF_ALT", 4.0, mav.MAV_PARAM_TYPE_REAL32))
     peer.send(peer.mav.param_set_encode(1, 1, b"MPC_LAND_SPEED", 9.0, mav.MAV_PARAM_TYPE_REAL32))
     time.sleep(0.05)

@@ -10,9 +10,10 @@ import time
 
 import pytest
 
+from rossgc_mav.gcs.param_table import vehicle_table
+
 from gcs_harness import Harness, free_udp_port
 
-from rossgc_mav.flight.commander import CommanderConfig
 
 MAVPROXY = shutil.which("mavproxy.py")  # the test extras install it; missing is a failure, not a skip
 
@@ -80,7 +81,7 @@ def test_mavproxy_sees_the_vehicle_reads_parameters_arms_and_disarms(mavproxy_an
     h.wait_for(lambda t, s, o: h.face.gcs_heartbeats, 10, "MAVProxy heartbeat")
     # PX4 custom mode AUTO.LOITER decoded by MAVProxy's PX4 mode table, params over PARAM_* (FTP is NAKed)
     mp.wait_output("Mode LOITER", 10)
-    mp.wait_output(f"Received {len(CommanderConfig.PARAMS)} parameters", 20)
+    mp.wait_output(f"Received {len(vehicle_table())} parameters", 20)
     mp.send("arm throttle")
     h.wait_for(lambda t, s, o: o.armed, 10, "armed by MAVProxy")
     mp.wait_output("COMPONENT_ARM_DISARM: ACCEPTED", 10)

@@ -50,7 +50,7 @@ def test_serve_stops_cleanly_when_a_tcp_simulator_closes_mid_flight(vehicle, mod
     closer = threading.Thread(target=close_after_300_steps, daemon=True)
     closer.start()
     try:
-        rc, out = _serve(["--sim", f"tcp:127.0.0.1:{sim.address[1]}", "--vehicle", vehicle.source,
+        rc, out = _serve(["--sim", f"tcp:127.0.0.1:{sim.address[1]}", "--vehicle", vehicle.source, "--in-air",
                           "--certificate", "none", "--wall-timeout", "60", "--spin-us", "0"], capsys)
     finally:
         closer.join(timeout=10)
@@ -173,7 +173,7 @@ def test_serve_flies_the_json_backend_on_the_state_estimator_by_default(vehicle,
     sim.start_thread()
     try:
         rc, out = _serve(["--sim", f"ardupilot-json:127.0.0.1:{sim.address[1]}", "--vehicle", vehicle.source,
-                          "--certificate", "none", "--setpoint", "0,0,5,0", "--duration", "1", "--wall-timeout",
+                          "--certificate", "none", "--setpoint", "0,0,5,0", "--in-air", "--duration", "1", "--wall-timeout",
                           "60", "--log", str(tmp_path / "j.mcap")], capsys)
     finally:
         sim.close()

@@ -305,7 +305,7 @@ def test_serve_flies_the_sitl_and_writes_the_log(vehicle, model, tmp_path, capsy
         # the simulator is a thread of this process: no busy-polling (it would hold the GIL the simulator needs)
         rc = _serve(["--sim", f"udpout:127.0.0.1:{sim.address[1]}", "--vehicle", vehicle.source,
                      "--certificate", str(cert), "--policy", str(pol), "--log", str(tmp_path / "run" / "x.mcap"),
-                     "--setpoint", "0,0,0,0", "--duration", "1.0", "--wall-timeout", "60", "--spin-us", "0"])
+                     "--setpoint", "0,0,0,0", "--in-air", "--duration", "1.0", "--wall-timeout", "60", "--spin-us", "0"])
     finally:
         sim.stop()
     assert rc == 0

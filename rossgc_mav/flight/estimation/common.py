@@ -37,4 +37,5 @@ class Counters:
     stale: int = 0  # measurements too old (or too far ahead) to use
     restarts: int = 0  # re-initialisations after an IMU gap longer than 1 s or a clock reset
     gps_resets: int = 0  # position and velocity reset to GPS after consecutive rejected fixes
+    gps_rejected: int = 0  # GPS fixes beyond the innovation gate (each also in ``rejected``; the INS EKF's)
     consecutive_rejections: int = 0

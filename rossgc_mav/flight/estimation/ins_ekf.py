@@ -29,10 +29,11 @@ First fix and recovery: the first fix (after start or a restart) does not update
 covariance the IMU-only start built up, it resets position and velocity to the fix (moved by the
 buffered motion) with the fix's variances and no correlations, as EKF2 does; until then the estimate
 is unhealthy ("no GPS fix fused yet"), however long the IMU ran. Fixes beyond the innovation gate
-(normalised innovation squared against chi-square 99.9 %) are rejected; the ``gps_reset_after``-th in
-a row resets position and velocity the same way (``counters.gps_resets``), the baro offset taking the
-height step. On the ground (``set_landed(True)``, from a land detector) every sample without another
-update fuses a zero-velocity pseudo-measurement, one axis at a time.
+(normalised innovation squared against chi-square 99.9 %) are rejected (``counters.gps_rejected``,
+also counted in ``counters.rejected``); the ``gps_reset_after``-th in a row resets position and
+velocity the same way (``counters.gps_resets``), the baro offset taking the height step. On the
+ground (``set_landed(True)``, from a land detector) every sample without another update fuses a
+zero-velocity pseudo-measurement, one axis at a time.
 
 Rates, latency, gaps: ``estimate(t_s)`` extrapolates to the control time; IMU gaps are propagated in
 sub-steps of <= 10 ms; after a gap over 1 s, or a clock reset, the filter starts over.
@@ -320,6 +321,7 @@ class InsEkf:
             self._inject(x[:, 0])
         else:
             c.rejected += 1
+            c.gps_rejected += 1
             c.consecutive_rejections += 1
             if c.consecutive_rejections < self.gps_reset_after:
                 return

@@ -1,0 +1,187 @@
+"""A whole flight with no ground station, from the ground as PX4 SITL starts: the service's own
+pilot drives the :class:`~rossgc_mav.flight.commander.Commander` the way a ground station would.
+
+Phases (:attr:`ScriptedFlight.phase`, each start time in :attr:`ScriptedFlight.times`):
+  preflight  disarmed, motors off; once the estimate passes the commander's arming checks
+             (healthy and converged: never before the first GPS fix) it arms and takes off
+  takeoff    the commander's TAKEOFF to ``plan.takeoff_alt_m`` above home (None: no takeoff, the
+             path starts from where the vehicle is)
+  hover      HOLD at the takeoff point for ``plan.hover_s``
+  path       the path (a PathReference in world coordinates, optionally governed) flown as offboard
+             setpoints, one per step, until :meth:`ScriptedFlight.finish` (or its end with
+             ``plan.land_at_end``)
+  landing    LAND; the land detector disarms after touchdown (COM_DISARM_LAND)
+  landed     disarmed after the landing
+  aborted    disarmed by anything else (a crash cut, a failsafe's disarm)
+Without a path it takes off, hovers and holds until finished.
+
+It is the service's commanded reference (rossgc_mav.flight.ports.GcsReference): the failsafe's
+commands (Pause, Resume, Land ...) go to its commander as in GCS mode, and a LAND stays a LAND.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from rossgc_mav.flight.arming import ArmingArbiter
+from rossgc_mav.flight.commander import (Arm, Commander, CommanderConfig, CommanderOutput, Disarm, Land, SetMode,
+                                         Setpoint, Takeoff, inputs_from_estimate)
+from rossgc_mav.flight.land_detector import LandDetection
+from rossgc_mav.flight.messages import Estimate, ReferenceSample, StepRecord
+from rossgc_mav.flight.reference import Governor, PathReference
+
+__all__ = ["FlightPlan", "PHASES", "ScriptedFlight"]
+
+PHASES = ("preflight", "takeoff", "hover", "path", "landing", "landed", "aborted")
+_SEVERITY_INFO, _SEVERITY_WARNING = 6, 4
+
+
+@dataclass(frozen=True)
+class FlightPlan:
+    takeoff_alt_m: float | None = 2.0  # above home [m]; None: no takeoff
+    hover_s: float = 3.0  # held at the takeoff point before the path [s]
+    land_at_end: bool = False  # land by itself at the path's end (else: at finish())
+
+    def __post_init__(self):
+        alt = self.takeoff_alt_m
+        if alt is not None and not (math.isfinite(alt) and 0.0 < alt <= 100.0):
+            raise ValueError(f"takeoff altitude must lie in (0, 100] m, found {self.takeoff_alt_m}")
+        if not (math.isfinite(self.hover_s) and self.hover_s >= 0.0):
+            raise ValueError(f"hover time must be >= 0 s, found {self.hover_s}")
+
+
+class ScriptedFlight:
+    """Parameters
+    ----------
+    arming : the link's arming arbiter (asked for the commander's armed state every step).
+    path : what to fly after the hover, world coordinates (paper frame, z up) [m]; None: hover only.
+    plan : takeoff altitude, hover time, landing at the path's end.
+    certificate_ok : a verified certificate is loaded (the commander's arming check).
+    config : the commander's parameters (PX4 names).
+
+    ``on_event`` ((t_s, text, MAV_SEVERITY) -> None), set by the stack to the loop's ``event`` (the
+    flight log and STATUSTEXT), gets the commander's events and the phase changes.
+    """
+
+    def __init__(self, arming: ArmingArbiter, path: PathReference | None = None, plan: FlightPlan = FlightPlan(), *,
+                 certificate_ok: bool, config: CommanderConfig | None = None):
+        self.arming, self.path, self.plan, self.certificate_ok = arming, path, plan, certificate_ok
+        self.commander = Commander(config or CommanderConfig())
+        self.on_event: Callable[[float, str, int], None] | None = None
+        self.phase = "preflight"
+        self.times: dict[str, float] = {}  # phase -> the time it started [s]
+        self.events: list[tuple[float, str]] = []
+        self.last: CommanderOutput | None = None
+        self._landing = LandDetection.on_ground(0.0)
+        self._injected: list = []
+        self._finish = False
+        self._denied = ""  # the last arming denial announced
+
+    # --- GcsReference ----------------------------------------------------------------------------
+    @property
+    def governor(self) -> Governor | None:
+        """The path's governor (the stack binds a lifted certificate's state to it)."""
+        return None if self.path is None else self.path.governor
+
+    def sample_for(self, t_s: float, est: Estimate) -> ReferenceSample:
+        """The commander's reference for this step, after the script's commands."""
+        commands, sample = self._script(t_s, est)
+        injected, self._injected = tuple(self._injected), []
+        if self.armed and not self.arming.armed:  # the arbiter cut the motors (a crash)
+            injected += (Disarm(force=True),)
+        inputs = inputs_from_estimate(est, self.certificate_ok, commands, injected, self._landing)
+        out = self.commander.update(t_s, inputs)
+        self.arming.request(out.armed)
+        self._react(t_s, commands, out)
+        self.last = out
+        lam, done = (0.0, False) if sample is None else (sample.lam, sample.done)
+        return ReferenceSample(t_s, np.asarray(out.reference, dtype=float), lam, done)
+
+    def after_send(self, rec: StepRecord) -> None:
+        """Nothing to exchange: the script's commands are decided inside the step."""
+
+    def on_landing(self, detection: LandDetection) -> None:
+        self._landing = detection
+
+    def inject(self, command) -> None:
+        """A command of the service's own (the failsafe's), given to the commander next step."""
+        self._injected.append(command)
+
+    @property
+    def last_heard_s(self) -> float | None:
+        return None  # no ground station: no GCS-loss failsafe
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.last is not None and self.last.armed)
+
+    @property
+    def landed(self) -> bool:
+        return self.last is None or self.last.landed_state == "ON_GROUND"
+
+    # --- the script ------------------------------------------------------------------------------
+    def finish(self) -> None:
+        """End the path: land at the next step (or, still on the ground, never take off)."""
+        self._finish = True
+
+    @property
+    def done(self) -> bool:
+        return self.phase in ("landed", "aborted")
+
+    def _script(self, t: float, est: Estimate) -> tuple[tuple, ReferenceSample | None]:
+        """The commands of this step, and the path's sample when it is flying."""
+        last = self.last
+        if self.phase == "preflight":
+            if self._finish:
+                return (), None
+            if last is None or not last.estimate_converged:
+                return (), None
+            alt = self.plan.takeoff_alt_m
+            return ((Arm(),) if alt is None else (Arm(), Takeoff(alt))), None
+        if self.phase == "takeoff" and last.mode == "HOLD":
+            self._enter(t, "hover")
+        if self.phase == "hover" and t - self.times["hover"] >= self.plan.hover_s:
+            if self.path is None:
+                return (), None
+            self._enter(t, "path")
+            return self._fly_path(t, est, first=True)
+        if self.phase == "path":
+            return self._fly_path(t, est, first=False)
+        if self.phase == "hover" and self._finish:
+            self._enter(t, "landing")
+            return (Land(),), None
+        return (), None
+
+    def _fly_path(self, t: float, est: Estimate, first: bool) -> tuple[tuple, ReferenceSample | None]:
+        sample = self.path.sample_for(t, est)
+        if self._finish or (self.plan.land_at_end and sample.done):
+            self._enter(t, "landing")
+            return (Land(),), sample
+        sp = Setpoint(tuple(float(x) for x in sample.state[0:3]), float(sample.state[5]))
+        return ((sp, SetMode("OFFBOARD")) if first else (sp,)), sample
+
+    def _react(self, t: float, commands: tuple, out: CommanderOutput) -> None:
+        """Phase changes and announcements from the commander's answer."""
+        for e in out.events:
+            self._say(t, e, _SEVERITY_INFO)
+        for c, v in zip(commands, out.verdicts):
+            if isinstance(c, Arm) and v.accepted:
+                self._enter(t, "hover" if self.plan.takeoff_alt_m is None else "takeoff")
+            elif not v.accepted and v.reason != self._denied:
+                self._denied = v.reason
+                self._say(t, v.reason, _SEVERITY_WARNING)
+        if self.phase not in ("preflight", "landed", "aborted") and not out.armed:
+            self._enter(t, "landed" if self.phase == "landing" else "aborted")
+
+    def _enter(self, t: float, phase: str) -> None:
+        self.phase = phase
+        self.times.setdefault(phase, t)
+        self._say(t, f"scripted flight: {phase}", _SEVERITY_INFO)
+
+    def _say(self, t: float, text: str, severity: int) -> None:
+        self.events.append((t, text))
+        if self.on_event is not None:
+            self.on_event(t, text, severity)
