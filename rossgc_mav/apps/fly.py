@@ -15,8 +15,9 @@ Profiles (--profile, sim/profile.py):
 
 Scenarios (each its own simulator on a free 127.0.0.1 port, lockstep, physics 500 Hz, alpha
 drawn uniformly in the vehicle's box every physics step as in the paper):
-    step     (up to 40 s, --step-s) to [1.4, 0, 0] m from the hover point. PD-only takes the raw
-             step (the paper's nominal run); PD+NN moves the setpoint along the line through the
+    step     (up to 40 s, --step-s) to [1.4, 0, 0] m from the hover point. PD-only takes the step
+             (ideal: raw, the paper's nominal run; realistic: as an offboard setpoint, through the
+             commander's setpoint shaper as every client setpoint); PD+NN moves the setpoint along the line through the
              reference governor (V <= 0.5 c, --governor-fraction) so that the NN stays inside the
              certified set (--no-governor gives it the raw step: the monitor then flies PD
              until V <= 0.8 c).

@@ -37,6 +37,7 @@ are refused, and the descent goes on (PX4 does not leave a landing for a milder 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -46,6 +47,7 @@ from rossgc_mav.core.trajectory import Trajectory, min_snap
 from rossgc_mav.core.vehicle import N_STATE
 from rossgc_mav.flight.land_detector import LandDetection
 from rossgc_mav.flight.messages import Estimate
+from rossgc_mav.flight.shaper import SetpointShaper, ShaperLimits
 
 __all__ = ["inputs_from_estimate", 
     "Arm", "Disarm", "Takeoff", "Land", "Hold", "ReturnToLaunch", "SetMode", "Setpoint", "Goto",
@@ -95,9 +97,39 @@ class SetMode:
 
 @dataclass(frozen=True)
 class Setpoint:
-    """Offboard position setpoint, world NWU [m], yaw [rad] (None: keep)."""
+    """Offboard setpoint, world NWU: a position [m] and/or a velocity [m/s] per axis (NaN entries, or
+    vel_m_s None: not given; a given velocity wins over a position), a yaw [rad] or a yaw rate
+    [rad/s] (None: keep). Flown through the setpoint shaper (rossgc_mav/flight/shaper.py)."""
     pos_m: tuple[float, float, float]
     yaw_rad: float | None = None
+    vel_m_s: tuple[float, float, float] | None = None
+    yaw_rate_rad_s: float | None = None
+    pos_frame: str = "world"  # "world"; "offset": from the vehicle's position; "body": that, heading axes
+    vel_frame: str = "world"  # "world" or "body" (heading axes: forward, left, up)
+    governed: bool = False  # a position the service's certified governor already limits: flown as given
+    # (the governor has the last word; the shaper would add velocities the governor did not judge)
+
+    def in_world(self, state: np.ndarray) -> "Setpoint":
+        """This setpoint with position and velocity in the world frame, for the vehicle's state (12,)."""
+        if self.pos_frame == "world" and self.vel_frame == "world":
+            return self
+        c, s_ = math.cos(state[5]), math.sin(state[5])
+        heading = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])  # heading axes -> world
+        pos = np.asarray(self.pos_m, dtype=float)
+        if self.pos_frame != "world":
+            pos = state[0:3] + (heading @ pos if self.pos_frame == "body" else pos)
+        vel = self.vel_m_s
+        if vel is not None and self.vel_frame == "body":
+            vel = tuple(heading @ np.asarray(vel, dtype=float))
+        return dataclasses.replace(self, pos_m=tuple(pos), vel_m_s=vel, pos_frame="world", vel_frame="world")
+
+    def problem(self) -> str:
+        """Why it cannot be flown ("" when it can): every axis needs a finite position or velocity."""
+        pos = np.asarray(self.pos_m, dtype=float).reshape(3)
+        vel = np.full(3, np.nan) if self.vel_m_s is None else np.asarray(self.vel_m_s, dtype=float).reshape(3)
+        if not np.all(np.isfinite(pos) | np.isfinite(vel)) or np.any(np.isinf(pos) | np.isinf(vel)):
+            return "setpoint denied: not finite"
+        return ""
 
 
 @dataclass(frozen=True)
@@ -175,6 +207,10 @@ class CommanderConfig:
     max_speed_m_s: float = 12.0  # PX4 MPC_XY_VEL_MAX: cap on the peak speed of every move and mission
     max_climb_m_s: float = 3.0  # PX4 MPC_Z_VEL_MAX_UP: cap on the peak climb rate of a move [m/s]
     max_descent_m_s: float = 1.5  # PX4 MPC_Z_VEL_MAX_DN: cap on the peak descent rate of a move [m/s]
+    acc_hor_m_s2: float = 3.0  # PX4 MPC_ACC_HOR: the setpoint shaper's horizontal acceleration limit
+    tilt_max_deg: float = 45.0  # PX4 MPC_TILTMAX_AIR: caps the shaper's acceleration at g tan(tilt)
+    max_hor_dist_m: float = 1000.0  # PX4 GF_MAX_HOR_DIST: farther targets from home refused; 0: no limit
+    # (PX4's default is 0; 1 km here, so that a typo of 100 km is refused rather than flown)
 
     # PX4 parameter name -> (field, min, max): the parameters the commander acts on; the GCS face serves
     # them over PARAM_* with the read-only ones (rossgc_mav/gcs/param_table.py: types, units, PX4 defaults).
@@ -194,7 +230,16 @@ class CommanderConfig:
         "MPC_XY_VEL_MAX": ("max_speed_m_s", 0.1, 20.0),
         "MPC_Z_VEL_MAX_UP": ("max_climb_m_s", 0.5, 8.0),
         "MPC_Z_VEL_MAX_DN": ("max_descent_m_s", 0.5, 4.0),
+        "MPC_ACC_HOR": ("acc_hor_m_s2", 2.0, 15.0),
+        "MPC_TILTMAX_AIR": ("tilt_max_deg", 20.0, 89.0),
+        "GF_MAX_HOR_DIST": ("max_hor_dist_m", 0.0, 10000.0),
     }
+
+    def shaper_limits(self) -> ShaperLimits:
+        """The setpoint shaper's limits from these parameters."""
+        return ShaperLimits(xy_vel_max_m_s=self.max_speed_m_s, z_vel_max_up_m_s=self.max_climb_m_s,
+                            z_vel_max_dn_m_s=self.max_descent_m_s, acc_hor_m_s2=self.acc_hor_m_s2,
+                            tilt_max_rad=math.radians(self.tilt_max_deg))
 
     def params(self) -> dict[str, float]:
         """The PX4-named parameters and their values."""
@@ -324,6 +369,7 @@ class Commander:
         self._landing: LandDetection | None = None  # this step's land detection
         self._paused: _Paused | None = None
         self._setpoint: Setpoint | None = None
+        self._shaper = SetpointShaper(self.config.shaper_limits())  # OFFBOARD's (reset on entering it)
         self._setpoint_t = -np.inf
         self._mission: MissionUploaded | None = None
         self._mission_current = -1
@@ -413,8 +459,13 @@ class Commander:
             self._mission, self._mission_current, self._mission_reached = None, -1, -1
             return Verdict(True)
         if isinstance(c, Setpoint):
-            if not np.all(np.isfinite(c.pos_m)):
-                return Verdict(False, "setpoint denied: not finite")
+            if c.pos_frame not in ("world", "offset", "body") or c.vel_frame not in ("world", "body"):
+                return Verdict(False, f"setpoint denied: frames {c.pos_frame}/{c.vel_frame} not supported")
+            c = c.in_world(s)
+            why = c.problem() or self._too_far(c.pos_m, "setpoint") or \
+                ("setpoint denied: a governed setpoint is a position" if c.governed and c.vel_m_s is not None else "")
+            if why:
+                return Verdict(False, why)
             self._setpoint, self._setpoint_t = c, t
             return Verdict(True)
         if not self._armed:
@@ -442,6 +493,8 @@ class Commander:
         if isinstance(c, Goto):
             if not np.all(np.isfinite(c.pos_m)):
                 return Verdict(False, "goto denied: not finite")
+            if why := self._too_far(c.pos_m, "goto"):
+                return Verdict(False, why)
             yaw = self._yaw if c.yaw_rad is None or not np.isfinite(c.yaw_rad) else float(c.yaw_rad)
             self._start_move(t, [c.pos_m], yaw, "HOLD")
             self._mode = "HOLD"  # PX4 flies DO_REPOSITION in AUTO.LOITER
@@ -533,7 +586,7 @@ class Commander:
         elif mode == "OFFBOARD":
             if self._setpoint is None or t - self._setpoint_t > self.config.offboard_timeout_s:
                 return Verdict(False, "offboard denied: no recent setpoint (stream setpoints first)")
-            self._mode, self._move = "OFFBOARD", None
+            self._enter_offboard(s)
         elif mode == "MISSION":
             if self._mission is None or not self._mission.waypoints_m:
                 return Verdict(False, "mission denied: no mission uploaded")
@@ -566,7 +619,10 @@ class Commander:
             return
         if p.points:
             self._start_move(t, p.points, p.yaw_rad, p.after, start=s[0:3], seqs=p.seqs, speed=p.speed_m_s)
-        self._mode = p.mode
+        if p.mode == "OFFBOARD":
+            self._enter_offboard(s)
+        else:
+            self._mode = p.mode
 
     # --- per-step behaviour ---------------------------------------------------------------------
     def _step(self, t, dt, s, events) -> np.ndarray:
@@ -576,14 +632,24 @@ class Commander:
         if self._auto_disarm(t, s, events):
             return s.copy()
         ref = np.zeros(N_STATE)
+        offboard_vel = np.zeros(3)
         if self._mode == "OFFBOARD":
             if t - self._setpoint_t > self.config.offboard_timeout_s:
                 events.append("offboard setpoints lost: holding")
                 self._enter_hold(s)
             else:
-                self._hold = np.asarray(self._setpoint.pos_m, float)
-                if self._setpoint.yaw_rad is not None and np.isfinite(self._setpoint.yaw_rad):
-                    self._yaw = float(self._setpoint.yaw_rad)
+                sp = self._setpoint
+                if sp.governed:
+                    self._hold = np.asarray(sp.pos_m, dtype=float)
+                    self._shaper.reset(self._hold)
+                else:
+                    shaped = self._shaper.step(dt, sp.pos_m, sp.vel_m_s, speed_m_s=self.config.max_speed_m_s)
+                    self._hold, offboard_vel = shaped[0:3], shaped[3:6]
+                if sp.yaw_rate_rad_s is not None and np.isfinite(sp.yaw_rate_rad_s):
+                    self._yaw += float(sp.yaw_rate_rad_s) * dt
+                    ref[11] = float(sp.yaw_rate_rad_s)
+                elif sp.yaw_rad is not None and np.isfinite(sp.yaw_rad):
+                    self._yaw = float(sp.yaw_rad)
         if self._move is not None:
             p, v, _ = self._move.traj.sample(t)
             ref[0:3], ref[6:9] = p, v
@@ -607,7 +673,7 @@ class Commander:
             ref[8] = -self.config.land_speed_m_s
             return ref
         if self._move is None:
-            ref[0:3], ref[5] = self._hold, self._yaw
+            ref[0:3], ref[5], ref[6:9] = self._hold, self._yaw, offboard_vel
         ref[5] = wrap_pi(ref[5])
         if not self.config.velocity_feedforward:
             ref[6:9] = 0.0
@@ -661,6 +727,18 @@ class Commander:
         if self._mode == "LAND":
             return np.array([self._hold[0], self._hold[1], self._land_ref_z])
         return self._hold.copy()
+
+    def _enter_offboard(self, s):
+        """OFFBOARD from the vehicle's position and velocity: the shaper starts there."""
+        self._mode, self._move = "OFFBOARD", None
+        self._shaper = SetpointShaper(self.config.shaper_limits())
+        self._shaper.reset(s[0:3], s[6:9])
+
+    def _too_far(self, pos_m, what: str) -> str:
+        """Why a target is refused for its horizontal distance from home (GF_MAX_HOR_DIST), or ""."""
+        limit = self.config.max_hor_dist_m
+        d = float(np.hypot(*(np.asarray(pos_m, float)[0:2] - self._home[0:2]))) if self._home is not None else 0.0
+        return f"{what} denied: {d:.0f} m from home > GF_MAX_HOR_DIST {limit:g}" if limit > 0 and d > limit else ""
 
     def _enter_hold(self, s):
         self._mode, self._move, self._hold = "HOLD", None, s[0:3].copy()

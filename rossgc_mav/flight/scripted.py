@@ -9,7 +9,9 @@ Phases (:attr:`ScriptedFlight.phase`, each start time in :attr:`ScriptedFlight.t
   hover      HOLD at the takeoff point for ``plan.hover_s``
   path       the path (a PathReference in world coordinates, optionally governed) flown as offboard
              setpoints, one per step, until :meth:`ScriptedFlight.finish` (or its end with
-             ``plan.land_at_end``)
+             ``plan.land_at_end``): through the commander's setpoint shaper, except a governed path
+             (the certified governor has the last word: it already moves the setpoint only as far as
+             keeps V <= fraction * c)
   landing    LAND; the land detector disarms after touchdown (COM_DISARM_LAND)
   landed     disarmed after the landing
   aborted    disarmed by anything else (a crash cut, a failsafe's disarm)
@@ -27,9 +29,8 @@ from typing import Callable
 import numpy as np
 
 from rossgc_mav.flight.arming import ArmingArbiter
-from rossgc_mav.flight.commander import (Arm, Commander, CommanderConfig, CommanderOutput, Disarm, Land, SetMode,
-                                         Setpoint, Takeoff, inputs_from_estimate)
-from rossgc_mav.flight.land_detector import LandDetection
+from rossgc_mav.flight.commanded import CommanderSeat
+from rossgc_mav.flight.commander import Arm, CommanderConfig, CommanderOutput, Land, SetMode, Setpoint, Takeoff
 from rossgc_mav.flight.messages import Estimate, ReferenceSample, StepRecord
 from rossgc_mav.flight.reference import Governor, PathReference
 
@@ -53,7 +54,7 @@ class FlightPlan:
             raise ValueError(f"hover time must be >= 0 s, found {self.hover_s}")
 
 
-class ScriptedFlight:
+class ScriptedFlight(CommanderSeat):
     """Parameters
     ----------
     arming : the link's arming arbiter (asked for the commander's armed state every step).
@@ -68,15 +69,12 @@ class ScriptedFlight:
 
     def __init__(self, arming: ArmingArbiter, path: PathReference | None = None, plan: FlightPlan = FlightPlan(), *,
                  certificate_ok: bool, config: CommanderConfig | None = None):
-        self.arming, self.path, self.plan, self.certificate_ok = arming, path, plan, certificate_ok
-        self.commander = Commander(config or CommanderConfig())
+        super().__init__(arming, certificate_ok=certificate_ok, config=config)
+        self.path, self.plan = path, plan
         self.on_event: Callable[[float, str, int], None] | None = None
         self.phase = "preflight"
         self.times: dict[str, float] = {}  # phase -> the time it started [s]
         self.events: list[tuple[float, str]] = []
-        self.last: CommanderOutput | None = None
-        self._landing = LandDetection.on_ground(0.0)
-        self._injected: list = []
         self._finish = False
         self._denied = ""  # the last arming denial announced
 
@@ -89,38 +87,17 @@ class ScriptedFlight:
     def sample_for(self, t_s: float, est: Estimate) -> ReferenceSample:
         """The commander's reference for this step, after the script's commands."""
         commands, sample = self._script(t_s, est)
-        injected, self._injected = tuple(self._injected), []
-        if self.armed and not self.arming.armed:  # the arbiter cut the motors (a crash)
-            injected += (Disarm(force=True),)
-        inputs = inputs_from_estimate(est, self.certificate_ok, commands, injected, self._landing)
-        out = self.commander.update(t_s, inputs)
-        self.arming.request(out.armed)
+        out, _ = self._update(t_s, est, commands)
         self._react(t_s, commands, out)
-        self.last = out
         lam, done = (0.0, False) if sample is None else (sample.lam, sample.done)
         return ReferenceSample(t_s, np.asarray(out.reference, dtype=float), lam, done)
 
     def after_send(self, rec: StepRecord) -> None:
         """Nothing to exchange: the script's commands are decided inside the step."""
 
-    def on_landing(self, detection: LandDetection) -> None:
-        self._landing = detection
-
-    def inject(self, command) -> None:
-        """A command of the service's own (the failsafe's), given to the commander next step."""
-        self._injected.append(command)
-
     @property
     def last_heard_s(self) -> float | None:
         return None  # no ground station: no GCS-loss failsafe
-
-    @property
-    def armed(self) -> bool:
-        return bool(self.last is not None and self.last.armed)
-
-    @property
-    def landed(self) -> bool:
-        return self.last is None or self.last.landed_state == "ON_GROUND"
 
     # --- the script ------------------------------------------------------------------------------
     def finish(self) -> None:
@@ -160,7 +137,8 @@ class ScriptedFlight:
         if self._finish or (self.plan.land_at_end and sample.done):
             self._enter(t, "landing")
             return (Land(),), sample
-        sp = Setpoint(tuple(float(x) for x in sample.state[0:3]), float(sample.state[5]))
+        sp = Setpoint(tuple(float(x) for x in sample.state[0:3]), float(sample.state[5]),
+                      governed=self.path.governor is not None)  # a governed path: the governor's word is last
         return ((sp, SetMode("OFFBOARD")) if first else (sp,)), sample
 
     def _react(self, t: float, commands: tuple, out: CommanderOutput) -> None:

@@ -215,6 +215,10 @@ _ACTING = {
     "MPC_Z_VEL_MAX_UP": (REAL32, "m/s", 3.0, "cap on the peak climb rate of every move (takeoff included)"),
     "MPC_Z_VEL_MAX_DN": (REAL32, "m/s", 1.5, "cap on the peak descent rate of every move (not the LAND descent: "
                          "MPC_LAND_SPEED)"),
+    "MPC_ACC_HOR": (REAL32, "m/s^2", 3.0, "the setpoint shaper's horizontal acceleration limit (offboard)"),
+    "MPC_TILTMAX_AIR": (REAL32, "deg", 45.0, "caps the setpoint shaper's horizontal acceleration at g tan(tilt)"),
+    "GF_MAX_HOR_DIST": (REAL32, "m", 0.0, "setpoints and gotos farther from home are refused; 0: no limit "
+                        "(1000 m, not PX4's 0: a 100 km typo is refused)"),
 }
 
 # PX4 SITL's simulated sensor device ids (calibrated: QGroundControl's sensor setup reads these)
@@ -246,14 +250,9 @@ def _read_only(failsafe: FailsafeConfig | None, battery: BatteryParams, gps_dela
         ("COM_RC_IN_MODE", INT32, 4, 0, 8, "", 3, "no manual control", "4: sticks disabled"),
         ("NAV_RCL_ACT", INT32, 0, 0, 7, "", 2, "no RC link", "RC loss action: 0 disabled (no RC)"),
         ("GF_ACTION", INT32, 0, 0, 5, "", 2, "no geofence", "geofence breach action: 0 none"),
-        ("GF_MAX_HOR_DIST", REAL32, 0.0, 0.0, 10000.0, "m", 0.0, "no geofence", "0: no horizontal limit"),
         ("GF_MAX_VER_DIST", REAL32, 0.0, 0.0, 10000.0, "m", 0.0, "no geofence", "0: no vertical limit"),
         ("RTL_TYPE", INT32, 0, 0, 3, "", 0, "RTL goes home directly", "0: home, direct"),
         ("RTL_CONE_ANG", INT32, 0, 0, 90, "deg", 45, "RTL always climbs", "0: climb to RTL_RETURN_ALT"),
-        ("MPC_ACC_HOR", REAL32, 3.0, 2.0, 15.0, "m/s^2", 3.0, "not applied (min-snap)",
-         "horizontal acceleration limit (not applied: no setpoint shaper yet)"),
-        ("MPC_TILTMAX_AIR", REAL32, 45.0, 20.0, 89.0, "deg", 45.0, "not applied",
-         "tilt limit (not applied; the crash detector cuts the motors past 60 deg)"),
         ("MAV_SYS_ID", INT32, system_id, 1, 250, "", 1, "the face's system id", "MAVLink system id"),
         ("MAV_COMP_ID", INT32, component_id, 1, 250, "", 1, "the face's comp id", "MAVLink component id"),
         ("MAV_TYPE", INT32, 2, 0, 22, "", 0, "a quadrotor", "MAV_TYPE: 2 quadrotor"),

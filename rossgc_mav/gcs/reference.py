@@ -20,9 +20,8 @@ from __future__ import annotations
 import numpy as np
 
 from rossgc_mav.flight.arming import ArmingArbiter
-from rossgc_mav.flight.commander import (Commander, CommanderConfig, CommanderInputs, CommanderOutput, Disarm,
-                                         inputs_from_estimate)
-from rossgc_mav.flight.land_detector import LandDetection
+from rossgc_mav.flight.commanded import CommanderSeat
+from rossgc_mav.flight.commander import CommanderConfig, CommanderInputs, CommanderOutput
 from rossgc_mav.gcs.face import GcsFace
 from rossgc_mav.gcs.telemetry import Telemetry
 from rossgc_mav.flight.messages import Estimate, ReferenceSample, StepRecord
@@ -30,7 +29,7 @@ from rossgc_mav.flight.messages import Estimate, ReferenceSample, StepRecord
 __all__ = ["CommandedReference"]
 
 
-class CommandedReference:
+class CommandedReference(CommanderSeat):
     """Parameters
     ----------
     face : GcsFace (already bound).
@@ -42,27 +41,17 @@ class CommandedReference:
 
     def __init__(self, face: GcsFace, arming: ArmingArbiter, *, certificate_ok: bool,
                  config: CommanderConfig | None = None):
-        self.face, self.arming = face, arming
-        self.certificate_ok = certificate_ok
-        self.commander = Commander(config or CommanderConfig())
-        self.last: CommanderOutput | None = None  # the commander's output of the last step
+        super().__init__(arming, certificate_ok=certificate_ok, config=config)
+        self.face = face
         self._received: tuple = ()  # commands of the face's last poll, for the next step
-        self._injected: list = []  # commands from the failsafe, given to the commander next step
-        self._landing = LandDetection.on_ground(0.0)  # until the loop's first: landed, as disarmed
         self._unsent: tuple[CommanderOutput, CommanderInputs] | None = None  # a step whose answers are due
 
     def sample_for(self, t_s: float, est: Estimate) -> ReferenceSample:
         """The commander's reference (12,) for the loop's Estimate at t_s [s] (state, health and
         covariance are used even while unhealthy: arming checks and telemetry need them)."""
         received, self._received = self._received, ()
-        injected, self._injected = tuple(self._injected), []
-        if self.armed and not self.arming.armed:  # the arbiter cut the motors (a crash)
-            injected += (Disarm(force=True),)
-        inputs = inputs_from_estimate(est, self.certificate_ok, received, injected, self._landing)
-        out = self.commander.update(t_s, inputs)
-        self.arming.request(out.armed)
-        self.last, self._unsent = out, (out, inputs)
-        return ReferenceSample(t_s, np.asarray(out.reference, dtype=float), 0.0, False)
+        self._unsent = self._update(t_s, est, received)
+        return ReferenceSample(t_s, np.asarray(self._unsent[0].reference, dtype=float), 0.0, False)
 
     def after_send(self, rec: StepRecord) -> None:
         """The face's socket work, off the sensor -> actuator window: answer the step's commands,
@@ -82,23 +71,6 @@ class CommandedReference:
     def last_heard_s(self) -> float | None:
         """Wall clock [s] (the face's) of the last message a ground station sent, None before any."""
         return self.face.last_heard_s
-
-    @property
-    def armed(self) -> bool:
-        return bool(self.last is not None and self.last.armed)
-
-    @property
-    def landed(self) -> bool:
-        return self.last is None or self.last.landed_state == "ON_GROUND"
-
-    def on_landing(self, detection: LandDetection) -> None:
-        """The land detection of the coming step (the loop's, before :meth:`sample_for`)."""
-        self._landing = detection
-
-    def inject(self, command) -> None:
-        """Give the commander a command of the service's own (the failsafe's Pause, Resume, Hold, Land,
-        RTL, Disarm): it goes in the commander's failsafe commands of the next step, unanswered."""
-        self._injected.append(command)
 
     def close(self) -> None:
         self.face.close()

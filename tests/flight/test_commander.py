@@ -243,11 +243,59 @@ def test_offboard_needs_a_recent_setpoint_tracks_it_and_holds_when_it_stops():
     f.airborne(2.0, 8.0)
     v = f.verdict(SetMode("OFFBOARD"))
     assert not v.accepted and "setpoint" in v.reason
-    out = f.step(Setpoint((1.0, -1.0, 2.5), 0.3), SetMode("OFFBOARD"))
+    sp = Setpoint((1.0, -1.0, 2.5), 0.3)
+    out = f.step(sp, SetMode("OFFBOARD"))
     assert all(x.accepted for x in out.verdicts) and out.mode == "OFFBOARD"
-    np.testing.assert_allclose(out.reference[[0, 1, 2, 5]], [1.0, -1.0, 2.5, 0.3])
+    # shaped, not a step: it starts where the vehicle is and arrives within a few seconds
+    assert np.linalg.norm(out.reference[0:3] - f.s[0:3]) < 0.01 and out.reference[5] == pytest.approx(0.3)
+    refs = np.array([f.step(sp).reference for _ in range(int(4.0 / DT))])
+    np.testing.assert_allclose(refs[-1, [0, 1, 2, 5]], [1.0, -1.0, 2.5, 0.3], atol=1e-6)
+    acc = np.linalg.norm(np.diff(refs[:, 6:8], axis=0), axis=1) / DT
+    assert acc.max() <= cfg.acc_hor_m_s2 + 1e-6
     f.fly(cfg.offboard_timeout_s + 0.1)  # setpoints stop
     assert f.out.mode == "HOLD" and any("offboard" in e for e in f.events)
+
+
+def test_offboard_velocity_and_yaw_rate_setpoints_are_flown_and_far_targets_refused():
+    cfg = CommanderConfig()
+    f = Flight()
+    f.airborne(2.0, 8.0)
+    north = Setpoint((np.nan, np.nan, 2.0), vel_m_s=(1.0, 0.0, np.nan), yaw_rate_rad_s=0.2)
+    f.step(north, SetMode("OFFBOARD"))
+    refs = np.array([f.step(north).reference for _ in range(int(3.0 / DT))])
+    np.testing.assert_allclose(refs[-1, 6:9], [1.0, 0.0, 0.0], atol=1e-9)  # 1 m/s north, height held
+    assert refs[-1, 2] == pytest.approx(2.0, abs=1e-6) and refs[-1, 11] == pytest.approx(0.2)
+    assert np.diff(np.unwrap(refs[:, 5])).mean() == pytest.approx(0.2 * DT, rel=1e-6)
+    assert refs[-1, 0] - refs[0, 0] == pytest.approx(3.0 - 1.0 / (2 * cfg.acc_hor_m_s2), abs=0.02)
+    far = f.verdict(Setpoint((2000.0, 0.0, 2.0)))
+    assert not far.accepted and "GF_MAX_HOR_DIST" in far.reason
+    assert f.verdict(Setpoint((100.0, 0.0, 2.0))).accepted
+    assert not f.verdict(Setpoint((np.nan, 0.0, 2.0))).accepted  # x: neither a position nor a velocity
+    assert not f.verdict(Goto((0.0, 5000.0, 2.0))).accepted
+
+
+def test_a_governed_setpoint_is_flown_as_given_and_the_shaper_resumes_from_it():
+    f = Flight()
+    f.airborne(2.0, 8.0)
+    out = f.step(Setpoint((0.3, 0.0, 2.0), governed=True), SetMode("OFFBOARD"))
+    np.testing.assert_allclose(out.reference[[0, 1, 2, 6, 7, 8]], [0.3, 0, 2.0, 0, 0, 0])
+    out = f.step(Setpoint((5.0, 0.0, 2.0)))  # a client's again: shaped from where the governed one was
+    assert 0.3 < out.reference[0] < 0.31
+    assert not f.verdict(Setpoint((0, 0, 2), vel_m_s=(1, 0, 0), governed=True)).accepted
+
+
+def test_offboard_body_frame_velocity_turns_with_the_heading():
+    f = Flight()
+    f.airborne(2.0, 8.0)
+    f.s[5] = np.pi / 2  # heading west (paper frame: yaw from x = north towards y = west)
+    forward = Setpoint((np.nan, np.nan, np.nan), vel_m_s=(1.0, 0.0, 0.0), vel_frame="body")
+    f.step(Setpoint((0.0, 0.0, 2.0)), SetMode("OFFBOARD"))
+    refs = np.array([f.step(forward).reference for _ in range(int(2.0 / DT))])
+    np.testing.assert_allclose(refs[-1, 6:9], [0.0, 1.0, 0.0], atol=1e-9)
+    up = f.step(Setpoint((0.0, 2.0, 0.5), pos_frame="body")).reference  # 2 m left of a west-facing vehicle
+    assert f.c._setpoint.pos_m == pytest.approx((f.s[0] - 2.0, f.s[1], f.s[2] + 0.5))
+    assert up[2] >= refs[-1, 2] - 1e-9
+    assert not f.verdict(Setpoint((0, 0, 2), pos_frame="global")).accepted
 
 
 def test_mission_flies_waypoints_in_order_reports_progress_and_holds_at_the_end():
@@ -424,4 +472,7 @@ def test_a_paused_offboard_flight_resumes_offboard():
     f.step(failsafe=[Pause()])
     assert f.out.mode == "HOLD"
     out = f.step(Setpoint((1.0, 0.0, 2.0)), failsafe=[Resume()])
+    assert out.mode == "OFFBOARD" and out.reference[0] < 0.01  # shaped again from where the vehicle is
+    for _ in range(int(3.0 / DT)):
+        out = f.step(Setpoint((1.0, 0.0, 2.0)))
     assert out.mode == "OFFBOARD" and out.reference[0] == pytest.approx(1.0)

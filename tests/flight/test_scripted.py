@@ -59,7 +59,7 @@ def test_arms_only_once_converged_then_takes_off_hovers_flies_the_path_lands_and
     assert f.times["takeoff"] == pytest.approx(2.0, abs=2 * DT)
     assert rig.state[2] == pytest.approx(2.0, abs=0.31)  # the takeoff ends within takeoff_reached_m
     assert f.times["path"] - f.times["hover"] == pytest.approx(1.0, abs=2 * DT)
-    rig.run_until(lambda: np.allclose(rig.state[0:3], target, atol=1e-9), 1.0)
+    rig.run_until(lambda: np.allclose(rig.state[0:3], target, atol=1e-6), 4.0)  # shaped: not a step
     assert f.last.mode == "OFFBOARD"
     rig.run_until(lambda: rig.t > f.times["path"] + 2.0, 3.0)
     assert f.phase == "path"  # it flies the path until told to finish
@@ -108,7 +108,7 @@ def test_without_a_takeoff_it_arms_once_converged_and_flies_the_path_from_where_
     rig = Rig(refmod.setpoint([0.5, 0, 0.0]), FlightPlan(None, 0.0), healthy_at=0.5)
     rig.run_until(lambda: rig.flight.phase == "path", 3.0)
     assert "takeoff" not in rig.flight.times and rig.flight.times["hover"] == pytest.approx(1.5, abs=2 * DT)
-    rig.run_until(lambda: rig.state[0] == 0.5, 1.0)
+    rig.run_until(lambda: abs(rig.state[0] - 0.5) < 1e-6, 3.0)
 
 
 @pytest.mark.parametrize("bad", [dict(takeoff_alt_m=0.0), dict(takeoff_alt_m=float("nan")), dict(hover_s=-1.0)])

@@ -30,7 +30,7 @@ WANTED = {"RTL_RETURN_ALT", "RTL_DESCEND_ALT", "RTL_LAND_DELAY", "NAV_DLL_ACT", 
           "BAT1_V_EMPTY", "BAT_LOW_THR", "BAT_CRIT_THR", "BAT_EMERGEN_THR", "COM_LOW_BAT_ACT", "EKF2_GPS_DELAY",
           "LNDMC_TRIG_TIME", "LNDMC_Z_VEL_MAX", "COM_ARM_WO_GPS", "CBRK_SUPPLY_CHK", "SYS_HITL"}
 # where the flown default is not PX4's (each explained in the table's description)
-NOT_PX4_DEFAULT = {"MPC_XY_CRUISE", "MPC_LAND_SPEED", "RTL_RETURN_ALT"}
+NOT_PX4_DEFAULT = {"MPC_XY_CRUISE", "MPC_LAND_SPEED", "RTL_RETURN_ALT", "GF_MAX_HOR_DIST"}
 
 
 @pytest.fixture(scope="module")
