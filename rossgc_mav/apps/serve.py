@@ -6,6 +6,13 @@ protocol (the autopilot side; the simulator binds the port).
         [--source sensors|state] [--setpoint x,y,z,yaw | --trajectory table6 [--trajectory-altitude M]]
         [--duration S]
 
+The ground-station face (MAVLink to 127.0.0.1:14550 and :14540, as PX4 SITL) is on unless
+``--no-gcs``: without a reference the vehicle waits for ground stations; with --setpoint /
+--trajectory it flies that as a flight from the ground (rossgc_mav/flight/scripted.py: arm once the
+estimate has converged, take off, the reference), which a ground station's HOLD, LAND, RTL, mode
+change, goto or disarm takes over. ``--in-air`` takes over a vehicle already flying (armed at once,
+no face).
+
 ``--sim ardupilot-json:HOST:PORT`` flies an ArduPilot JSON physics backend instead
 (rossgc_mav/links/ardupilot.py), with ``--source state``: the backend sends no sensor stream the
 INS needs. The vehicle defaults to the one the certificate names. Every socket binds loopback
@@ -228,19 +235,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "armed from the start, the reference flown at once. Default: a flight from the ground - "
                         "motors off until the estimate has converged, then arm, take off to the reference's "
                         "start height (when it is 0.5 m up or more), hover 1 s and fly the reference")
-    g.add_argument("--gcs", action="store_true",
-                   help="fly what ground stations / APIs command (MAVLink to 127.0.0.1:14550 and :14540, like "
-                        "PX4 SITL): arm, takeoff, land, setpoints, missions")
+    face = p.add_mutually_exclusive_group()
+    face.add_argument("--gcs", action="store_true",
+                      help="the ground-station face (the default, as PX4 SITL: MAVLink to 127.0.0.1:14550 and "
+                           ":14540): ground stations / APIs see the vehicle and command it - arm, takeoff, land, "
+                           "setpoints, missions; with --setpoint / --trajectory they still get telemetry and their "
+                           "HOLD, LAND, RTL, mode change, goto or disarm take over from the scripted flight")
+    face.add_argument("--no-gcs", action="store_true",
+                      help="no ground-station face: only the scripted flight (--setpoint / --trajectory, default "
+                           "the origin) flies")
     p.add_argument("--gcs-targets", default="127.0.0.1:14550,127.0.0.1:14540",
-                   help="with --gcs: where telemetry goes (default %(default)s)")
+                   help="the face's: where telemetry goes (default %(default)s)")
     p.add_argument("--gcs-bind", default=None, metavar="ADDR",
-                   help="with --gcs: local address of its socket (default 127.0.0.1; targets on another machine "
+                   help="the face's local address of its socket (default 127.0.0.1; targets on another machine "
                         "need one, e.g. 0.0.0.0)")
     p.add_argument("--signing-key", default=None,
-                   help="with --gcs: MAVLink 2 signing key file (64 hex digits or base64); commands, setpoints "
+                   help="the face's MAVLink 2 signing key file (64 hex digits or base64); commands, setpoints "
                         "and missions must then be signed")
     p.add_argument("--params", default=None, metavar="FILE",
-                   help="with --gcs: the parameter file (QGroundControl's format), read at start and written after "
+                   help="the face's parameter file (QGroundControl's format), read at start and written after "
                         "every accepted PARAM_SET (created then if missing); a bad file is refused")
     p.add_argument("--no-failsafe", action="store_true",
                    help="no failsafe (stale data > 0.1 s: PD hold; > 0.5 s or diverged: hover 5 s then land)")
@@ -291,12 +304,16 @@ def run(args: argparse.Namespace) -> int:
         source = _source(args.source, json_backend is not None)
         sim_bind = _sim_bind(args.sim, json_backend, args.sim_bind)
         declination, on_home = _declination(args, source, home)
+        if args.in_air and args.gcs:
+            raise StartupError("--in-air takes over a flying vehicle without the commander: it runs no ground-station "
+                               "face (drop --gcs)")
+        args.gcs = not (args.no_gcs or args.in_air)  # the face is on by default, as in PX4 SITL
         gcs_targets = _parse_targets(args.gcs_targets) if args.gcs else None
         gcs_bind = _bind_address([h for h, _ in gcs_targets], args.gcs_bind, "--gcs-bind") if args.gcs else None
         signing = None
         if args.signing_key:
             if not args.gcs:
-                raise StartupError("--signing-key needs --gcs (it signs the ground-station link)")
+                raise StartupError("--signing-key needs the ground-station face (it signs that link; not with --no-gcs / --in-air)")
             try:
                 signing = SigningConfig(load_key(args.signing_key))
             except SigningError as e:
@@ -305,7 +322,7 @@ def run(args: argparse.Namespace) -> int:
         params = vehicle_table(failsafe=failsafe, gps_delay_ms=args.gps_delay_ms) if args.gcs else None
         if args.params:
             if not args.gcs:
-                raise StartupError("--params needs --gcs (ground stations set the parameters)")
+                raise StartupError("--params needs the ground-station face (not with --no-gcs / --in-air)")
             try:
                 loaded = attach(args.params, params)
             except ParamFileError as e:
@@ -331,16 +348,19 @@ def run(args: argparse.Namespace) -> int:
         Path(args.log).parent.mkdir(parents=True, exist_ok=True)
         log = FlightLog(args.log)
     announce, gcs = link.send_statustext, None
+    scripted = args.setpoint is not None or args.trajectory is not None
     if not args.gcs and not args.in_air:
         gcs = _scripted_flight(reference, setup)
     if args.gcs:
+        from rossgc_mav.flight.scripted import FlightScript
         from rossgc_mav.gcs.face import GcsFace
         from rossgc_mav.gcs.reference import CommandedReference
 
         face = GcsFace(bind=gcs_bind, targets=gcs_targets, signing=signing, params=params)
         announce = face.announce
         gcs = functools.partial(CommandedReference, face, certificate_ok=setup.certificate is not None,
-                                config=params.commander_config())
+                                config=params.commander_config(),
+                                script=FlightScript(reference, _flight_plan(reference)) if scripted else None)
     stack = build_stack(setup, link, None if gcs else reference, gcs=gcs, source=source,
                         mag_declination_rad=declination, gps_delay_s=args.gps_delay_ms * 1e-3,
                         failsafe=failsafe,
@@ -372,16 +392,22 @@ def run(args: argparse.Namespace) -> int:
 TAKEOFF_MIN_M = 0.5  # a reference starting lower than this is flown without a takeoff [m]
 
 
-def _scripted_flight(reference: refmod.PathReference, setup):
-    """The factory of a flight from the ground (rossgc_mav/flight/scripted.py) for ``reference``:
-    arming once the estimate has converged (PD alone needs no certificate), a takeoff to the
+def _flight_plan(reference: refmod.PathReference):
+    """A flight from the ground for ``reference`` (rossgc_mav/flight/scripted.py): a takeoff to the
     reference's start height when it is TAKEOFF_MIN_M up or more, 1 s of hover, then the reference."""
-    from rossgc_mav.flight.scripted import FlightPlan, ScriptedFlight
+    from rossgc_mav.flight.scripted import FlightPlan
 
     start_z = float(reference.state_at(0.0)[2])
-    plan = FlightPlan(start_z if start_z >= TAKEOFF_MIN_M else None, hover_s=1.0)
+    return FlightPlan(start_z if start_z >= TAKEOFF_MIN_M else None, hover_s=1.0)
+
+
+def _scripted_flight(reference: refmod.PathReference, setup):
+    """The factory of that flight with no ground-station face (--no-gcs): arming once the estimate has
+    converged (PD alone needs no certificate)."""
+    from rossgc_mav.flight.scripted import ScriptedFlight
+
     may_arm = setup.certificate is not None or setup.policy is None
-    return lambda arming: ScriptedFlight(arming, reference, plan, certificate_ok=may_arm)
+    return lambda arming: ScriptedFlight(arming, reference, _flight_plan(reference), certificate_ok=may_arm)
 
 
 @contextlib.contextmanager

@@ -15,6 +15,7 @@ Phases (:attr:`ScriptedFlight.phase`, each start time in :attr:`ScriptedFlight.t
   landing    LAND; the land detector disarms after touchdown (COM_DISARM_LAND)
   landed     disarmed after the landing
   aborted    disarmed by anything else (a crash cut, a failsafe's disarm)
+  handed over  a ground station took over (GCS mode: its HOLD, LAND, RTL, mode, goto or disarm)
 Without a path it takes off, hovers and holds until finished.
 
 It is the service's commanded reference (rossgc_mav.flight.ports.GcsReference): the failsafe's
@@ -34,9 +35,9 @@ from rossgc_mav.flight.commander import Arm, CommanderConfig, CommanderOutput, L
 from rossgc_mav.flight.messages import Estimate, ReferenceSample, StepRecord
 from rossgc_mav.flight.reference import Governor, PathReference
 
-__all__ = ["FlightPlan", "PHASES", "ScriptedFlight"]
+__all__ = ["FlightPlan", "FlightScript", "PHASES", "ScriptedFlight"]
 
-PHASES = ("preflight", "takeoff", "hover", "path", "landing", "landed", "aborted")
+PHASES = ("preflight", "takeoff", "hover", "path", "landing", "landed", "aborted", "handed over")
 _SEVERITY_INFO, _SEVERITY_WARNING = 6, 4
 
 
@@ -54,22 +55,17 @@ class FlightPlan:
             raise ValueError(f"hover time must be >= 0 s, found {self.hover_s}")
 
 
-class ScriptedFlight(CommanderSeat):
-    """Parameters
-    ----------
-    arming : the link's arming arbiter (asked for the commander's armed state every step).
-    path : what to fly after the hover, world coordinates (paper frame, z up) [m]; None: hover only.
-    plan : takeoff altitude, hover time, landing at the path's end.
-    certificate_ok : a verified certificate is loaded (the commander's arming check).
-    config : the commander's parameters (PX4 names).
+class FlightScript:
+    """The pilot of a flight from the ground (module docstring): which commands to give the commander
+    at each step and what its answers mean. Run by :class:`ScriptedFlight` (no ground station) or by
+    GCS mode's CommandedReference (gcs/reference.py), where a ground station's HOLD, LAND, RTL, mode
+    change, goto or disarm takes the vehicle over (:meth:`hand_over`: the script gives no more commands).
 
     ``on_event`` ((t_s, text, MAV_SEVERITY) -> None), set by the stack to the loop's ``event`` (the
     flight log and STATUSTEXT), gets the commander's events and the phase changes.
     """
 
-    def __init__(self, arming: ArmingArbiter, path: PathReference | None = None, plan: FlightPlan = FlightPlan(), *,
-                 certificate_ok: bool, config: CommanderConfig | None = None):
-        super().__init__(arming, certificate_ok=certificate_ok, config=config)
+    def __init__(self, path: PathReference | None = None, plan: FlightPlan = FlightPlan()):
         self.path, self.plan = path, plan
         self.on_event: Callable[[float, str, int], None] | None = None
         self.phase = "preflight"
@@ -78,43 +74,30 @@ class ScriptedFlight(CommanderSeat):
         self._finish = False
         self._denied = ""  # the last arming denial announced
 
-    # --- GcsReference ----------------------------------------------------------------------------
     @property
     def governor(self) -> Governor | None:
         """The path's governor (the stack binds a lifted certificate's state to it)."""
         return None if self.path is None else self.path.governor
 
-    def sample_for(self, t_s: float, est: Estimate) -> ReferenceSample:
-        """The commander's reference for this step, after the script's commands."""
-        commands, sample = self._script(t_s, est)
-        out, _ = self._update(t_s, est, commands)
-        self._react(t_s, commands, out)
-        lam, done = (0.0, False) if sample is None else (sample.lam, sample.done)
-        return ReferenceSample(t_s, np.asarray(out.reference, dtype=float), lam, done)
-
-    def after_send(self, rec: StepRecord) -> None:
-        """Nothing to exchange: the script's commands are decided inside the step."""
-
-    @property
-    def last_heard_s(self) -> float | None:
-        return None  # no ground station: no GCS-loss failsafe
-
-    # --- the script ------------------------------------------------------------------------------
     def finish(self) -> None:
         """End the path: land at the next step (or, still on the ground, never take off)."""
         self._finish = True
 
     @property
     def done(self) -> bool:
-        return self.phase in ("landed", "aborted")
+        return self.phase in ("landed", "aborted", "handed over")
 
-    def _script(self, t: float, est: Estimate) -> tuple[tuple, ReferenceSample | None]:
-        """The commands of this step, and the path's sample when it is flying."""
-        last = self.last
+    def hand_over(self, t: float, why: str) -> None:
+        """A ground station took over: no more commands from the script."""
+        if not self.done:
+            self._enter(t, "handed over")
+            self._say(t, f"scripted flight handed over: {why}", _SEVERITY_INFO)
+
+    def commands(self, t: float, est: Estimate, last: CommanderOutput | None) -> tuple[tuple, ReferenceSample | None]:
+        """The commands of this step (``last``: the commander's previous output), and the path's sample
+        when it is flying."""
         if self.phase == "preflight":
-            if self._finish:
-                return (), None
-            if last is None or not last.estimate_converged:
+            if self._finish or last is None or not last.estimate_converged:
                 return (), None
             alt = self.plan.takeoff_alt_m
             return ((Arm(),) if alt is None else (Arm(), Takeoff(alt))), None
@@ -141,17 +124,18 @@ class ScriptedFlight(CommanderSeat):
                       governed=self.path.governor is not None)  # a governed path: the governor's word is last
         return ((sp, SetMode("OFFBOARD")) if first else (sp,)), sample
 
-    def _react(self, t: float, commands: tuple, out: CommanderOutput) -> None:
-        """Phase changes and announcements from the commander's answer."""
+    def react(self, t: float, commands: tuple, verdicts: tuple, out: CommanderOutput) -> None:
+        """Phase changes and announcements from the commander's answer (``verdicts``: the script's
+        commands' own, in order)."""
         for e in out.events:
             self._say(t, e, _SEVERITY_INFO)
-        for c, v in zip(commands, out.verdicts):
+        for c, v in zip(commands, verdicts):
             if isinstance(c, Arm) and v.accepted:
                 self._enter(t, "hover" if self.plan.takeoff_alt_m is None else "takeoff")
             elif not v.accepted and v.reason != self._denied:
                 self._denied = v.reason
                 self._say(t, v.reason, _SEVERITY_WARNING)
-        if self.phase not in ("preflight", "landed", "aborted") and not out.armed:
+        if self.phase not in ("preflight", "landed", "aborted", "handed over") and not out.armed:
             self._enter(t, "landed" if self.phase == "landing" else "aborted")
 
     def _enter(self, t: float, phase: str) -> None:
@@ -163,3 +147,35 @@ class ScriptedFlight(CommanderSeat):
         self.events.append((t, text))
         if self.on_event is not None:
             self.on_event(t, text, severity)
+
+
+class ScriptedFlight(FlightScript, CommanderSeat):
+    """A :class:`FlightScript` flown with no ground station: its own commander seat.
+
+    Parameters
+    ----------
+    arming : the link's arming arbiter (asked for the commander's armed state every step).
+    path, plan : the script's (:class:`FlightScript`).
+    certificate_ok : a verified certificate is loaded (the commander's arming check).
+    config : the commander's parameters (PX4 names).
+    """
+
+    def __init__(self, arming: ArmingArbiter, path: PathReference | None = None, plan: FlightPlan = FlightPlan(), *,
+                 certificate_ok: bool, config: CommanderConfig | None = None):
+        FlightScript.__init__(self, path, plan)
+        CommanderSeat.__init__(self, arming, certificate_ok=certificate_ok, config=config)
+
+    def sample_for(self, t_s: float, est: Estimate) -> ReferenceSample:
+        """The commander's reference for this step, after the script's commands."""
+        commands, sample = self.commands(t_s, est, self.last)
+        out, _ = self._update(t_s, est, commands)
+        self.react(t_s, commands, out.verdicts, out)
+        lam, done = (0.0, False) if sample is None else (sample.lam, sample.done)
+        return ReferenceSample(t_s, np.asarray(out.reference, dtype=float), lam, done)
+
+    def after_send(self, rec: StepRecord) -> None:
+        """Nothing to exchange: the script's commands are decided inside the step."""
+
+    @property
+    def last_heard_s(self) -> float | None:
+        return None  # no ground station: no GCS-loss failsafe

@@ -27,6 +27,7 @@ from rossgc_mav.flight.land_detector import LandDetector, LandDetectorConfig
 from rossgc_mav.flight.log.flightlog import FlightLog
 from rossgc_mav.flight.loop import ControlLoop
 from rossgc_mav.flight.ports import Estimator, GcsReference, Reference, SimulatorLink
+from rossgc_mav.flight.scripted import FlightScript
 from rossgc_mav.flight.service import FlightService
 
 __all__ = ["FlightStack", "build_stack"]
@@ -92,8 +93,9 @@ def build_stack(setup: FlightSetup, link: SimulatorLink | None, reference: Refer
                        land_detector=land, crash_detector=None if link is None else CrashDetector(),
                        on_landing=tuple(x.on_landing for x in (supervisor, commanded) if x is not None))
     _bind_governor(loop)
-    if commanded is not None and hasattr(commanded, "on_event"):  # a scripted flight: its events in the log
-        commanded.on_event = loop.event
+    script = commanded if isinstance(commanded, FlightScript) else getattr(commanded, "script", None)
+    if script is not None:  # a flight from the ground: its events in the flight log
+        script.on_event = loop.event
     service = None
     if link is not None:
         home_hook = None if on_home is None else (lambda home: on_home(home, estimator))

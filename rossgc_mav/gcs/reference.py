@@ -17,16 +17,22 @@ commander's convergence check (so that a ground station's "armable" means arming
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from rossgc_mav.flight.arming import ArmingArbiter
 from rossgc_mav.flight.commanded import CommanderSeat
-from rossgc_mav.flight.commander import CommanderConfig, CommanderInputs, CommanderOutput
+from rossgc_mav.flight.commander import (CommanderConfig, CommanderInputs, CommanderOutput, Disarm, Goto, Hold, Land,
+                                         ReturnToLaunch, SetMode, Takeoff)
+from rossgc_mav.flight.scripted import FlightScript
 from rossgc_mav.gcs.face import GcsFace
 from rossgc_mav.gcs.telemetry import Telemetry
 from rossgc_mav.flight.messages import Estimate, ReferenceSample, StepRecord
 
-__all__ = ["CommandedReference"]
+__all__ = ["CommandedReference", "TAKEOVER"]
+
+TAKEOVER = (Takeoff, Land, Hold, ReturnToLaunch, SetMode, Goto, Disarm)  # a ground station's: ends a script
 
 
 class CommandedReference(CommanderSeat):
@@ -37,21 +43,39 @@ class CommandedReference(CommanderSeat):
         step (disarmed = motors off).
     certificate_ok : a verified certificate is loaded (arming needs it).
     config : the commander's parameters (PX4 names), default CommanderConfig().
+    script : optional flight from the ground (flight.scripted.FlightScript: ``rossgc serve --setpoint``
+        / ``--trajectory`` with the face on): its commands go first each step; a ground station's
+        HOLD, LAND, RTL, mode change, goto, takeoff or disarm, once accepted, takes over from it.
     """
 
     def __init__(self, face: GcsFace, arming: ArmingArbiter, *, certificate_ok: bool,
-                 config: CommanderConfig | None = None):
+                 config: CommanderConfig | None = None, script: FlightScript | None = None):
         super().__init__(arming, certificate_ok=certificate_ok, config=config)
-        self.face = face
+        self.face, self.script = face, script
         self._received: tuple = ()  # commands of the face's last poll, for the next step
         self._unsent: tuple[CommanderOutput, CommanderInputs] | None = None  # a step whose answers are due
+
+    @property
+    def governor(self):
+        """The script's path governor, if any (the stack binds a lifted certificate's state to it)."""
+        return None if self.script is None else self.script.governor
 
     def sample_for(self, t_s: float, est: Estimate) -> ReferenceSample:
         """The commander's reference (12,) for the loop's Estimate at t_s [s] (state, health and
         covariance are used even while unhealthy: arming checks and telemetry need them)."""
         received, self._received = self._received, ()
-        self._unsent = self._update(t_s, est, received)
-        return ReferenceSample(t_s, np.asarray(self._unsent[0].reference, dtype=float), 0.0, False)
+        scripted, sample = ((), None) if self.script is None or self.script.done else \
+            self.script.commands(t_s, est, self.last)
+        out, inputs = self._update(t_s, est, scripted + received)
+        k = len(scripted)
+        if self.script is not None:
+            self.script.react(t_s, scripted, out.verdicts[:k], out)
+            taken = next((c for c, v in zip(received, out.verdicts[k:]) if v.accepted and isinstance(c, TAKEOVER)), None)
+            if taken is not None:
+                self.script.hand_over(t_s, f"ground station {type(taken).__name__}")
+        self._unsent = (replace(out, verdicts=out.verdicts[k:]), inputs)  # the face answers its own
+        lam, done = (0.0, False) if sample is None else (sample.lam, sample.done)
+        return ReferenceSample(t_s, np.asarray(out.reference, dtype=float), lam, done)
 
     def after_send(self, rec: StepRecord) -> None:
         """The face's socket work, off the sensor -> actuator window: answer the step's commands,

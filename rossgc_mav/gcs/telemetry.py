@@ -231,7 +231,7 @@ def odometry(o: mav.MAVLink, tel: Telemetry, ctx: StreamContext):
     q = quat_from_euler(*map(float, euler))
     R = dcm_from_quat(q)  # body FRD -> NED
     v_body = R.T @ vel
-    if tel.state_std is None:
+    if tel.state_std is None or not np.all(np.isfinite(tel.state_std)):  # not known (yet)
         pose_cov = vel_cov = [math.nan] * 21
     else:
         var = np.asarray(tel.state_std, float) ** 2

@@ -92,8 +92,8 @@ def test_serve_refuses_a_bad_params_file_naming_file_and_line(tmp_path, capsys):
     assert cli.main(["serve", "--gcs", "--certificate", "none", "--params", str(bad), "--duration", "1"]) == 2
     err = capsys.readouterr().err
     assert f"refusing to start: --params {bad}:2: MPC_XY_CRUISE: Value 'fast' is not a number" in err
-    assert cli.main(["serve", "--certificate", "none", "--params", str(bad), "--duration", "1"]) == 2
-    assert "--params needs --gcs" in capsys.readouterr().err
+    assert cli.main(["serve", "--no-gcs", "--certificate", "none", "--params", str(bad), "--duration", "1"]) == 2
+    assert "--params needs the ground-station face" in capsys.readouterr().err
     assert cli.main(["serve", "--gcs", "--certificate", "none", "--params", str(tmp_path / "no" / "x.params"),
                      "--duration", "1"]) == 2
     assert "does not exist" in capsys.readouterr().err

@@ -253,4 +253,7 @@ def test_serve_signing_key_is_checked(tmp_path, capsys):
     bad.write_text("not a key")
     assert main(["serve", "--gcs", "--signing-key", str(bad), "--duration", "1"]) == 2
     assert "fleet.key" in capsys.readouterr().err
-    assert main(["serve", "--signing-key", str(bad), "--duration", "1"]) == 2  # signing needs --gcs
+    assert main(["serve", "--signing-key", str(bad), "--duration", "1"]) == 2  # the face is on by default
+    assert "fleet.key" in capsys.readouterr().err
+    assert main(["serve", "--no-gcs", "--signing-key", str(bad), "--duration", "1"]) == 2
+    assert "needs the ground-station face" in capsys.readouterr().err

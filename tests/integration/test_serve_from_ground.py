@@ -104,3 +104,59 @@ def test_a_whole_flight_hovers_in_gusts_steps_lands_disarms_and_keeps_its_height
     assert ground[-1].t_s - ground[0].t_s >= 59.9
     assert max(abs(r.estimate.state[2] - r.truth[2]) for r in ground) < 0.1
     assert all(r.control.thrust_N.sum() == 0 for r in ground)
+
+
+def test_a_ground_station_sees_the_scripted_flight_and_its_land_takes_over(tmp_path, capsys):
+    """The face is on by default: a pymavlink ground station gets the scripted flight's telemetry,
+    and its LAND (accepted) hands the flight over: the vehicle lands and disarms instead of flying on."""
+    import socket
+    import threading
+    import time
+
+    from pymavlink import mavutil
+    from pymavlink.dialects.v20 import common as mav
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        gcs_port = s.getsockname()[1]
+    vehicle = load_vehicle(paths.VEHICLES / "iris-lqi.toml")
+    sim = Px4Sim.for_vehicle(vehicle, ("127.0.0.1", 0), lockstep=True, seed=2, profile=REALISTIC,
+                             physics_rate_hz=500.0)
+    sim.start_thread()
+    seen = {}
+
+    def ground_station():
+        gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255)
+        deadline = time.monotonic() + 200  # a hang guard: the waits below are on the SITL's flight
+        try:
+            while time.monotonic() < deadline:
+                m = gcs.recv_match(type=["LOCAL_POSITION_NED", "COMMAND_ACK"], blocking=True, timeout=1)
+                if m is None:
+                    continue
+                if m.get_type() == "COMMAND_ACK" and m.command == mav.MAV_CMD_NAV_LAND:
+                    seen["ack"] = m.result
+                    return
+                if m.get_type() == "LOCAL_POSITION_NED" and -m.z > 1.2 and "land_sent_at_z" not in seen:
+                    seen["land_sent_at_z"] = -m.z  # up the scripted takeoff: land it from here
+                    gcs.mav.command_long_send(1, 1, mav.MAV_CMD_NAV_LAND, 0, 0, 0, 0, float("nan"), 0, 0, 0)
+        finally:
+            gcs.close()
+
+    station = threading.Thread(target=ground_station, daemon=True)
+    station.start()
+    try:
+        rc = cli.main(["serve", "--sim", f"udpout:127.0.0.1:{sim.address[1]}", "--vehicle", vehicle.source,
+                       "--certificate", str(paths.CERTIFICATES / "iris-sampled.json"), "--gps-delay-ms", "200",
+                       "--setpoint", "0,0,3,0", "--gcs-targets", f"127.0.0.1:{gcs_port}", "--duration", "25",
+                       "--wall-timeout", "240", "--spin-us", "0", "--log", str(tmp_path / "t.mcap")])
+        truth = sim.truth.state.copy()
+    finally:
+        sim.stop()
+        sim.close()
+    station.join(10)
+    assert rc == 0, capsys.readouterr().err
+    assert seen.get("ack") == mav.MAV_RESULT_ACCEPTED and seen["land_sent_at_z"] < 3.0
+    texts = [m["text"] for _, m in read_log(tmp_path / "t.mcap")["/event"]]
+    assert "scripted flight handed over: ground station Land" in texts
+    assert "landed, disarmed" in texts and "scripted flight: path" not in texts[texts.index("landed, disarmed"):]
+    assert truth[2] == pytest.approx(0.0, abs=0.05)  # on the ground, not at the 3 m setpoint
