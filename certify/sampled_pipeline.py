@@ -110,6 +110,10 @@ def certify_sampled(vehicle: Vehicle, K: np.ndarray, Ki: np.ndarray | None, regi
     say = progress or (lambda m: None)
     out = SampledOutcome(None, None, 0.0, 0.0, {}, region, None,
                          spectral_radius=spectral_radius(model, K, Ki, timing))
+    if timing.delay_periods == 0:  # u_NN(s_k) would act within the period of s_k: not the lifted form here
+        out.refused = ("actuation_delay_periods = 0: the schema-2 certificate (and its checker's closed-form "
+                       "worst u_NN) covers loops whose command acts at least one period after its state")
+        return out
     if out.spectral_radius >= 1.0:
         out.refused = (f"the linear loop is unstable with the vehicle's timing (period {timing.period_s:g} s, delay "
                        f"{timing.delay_periods} periods, motor lag {timing.motor_tau_s:g} s): spectral radius "

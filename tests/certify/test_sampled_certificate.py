@@ -94,6 +94,17 @@ def test_pipeline_end_to_end_on_a_small_search(vehicle):
     assert cert.timing["delay_periods"] == vehicle.actuation_delay_periods
 
 
+def test_pipeline_refuses_a_loop_without_delay(vehicle):
+    """d = 0 has no lifted form with u_NN in the delay line (nor a closed-form worst u_NN for the checker)."""
+    import dataclasses
+
+    undelayed = dataclasses.replace(vehicle, actuation_delay_periods=0)
+    m = QuadModel.from_vehicle(undelayed)
+    K, Ki = dlqi_gain(m, (10, 10, 3, 1, 0.1, 10, 1), undelayed.control_period_s)
+    out = certify_sampled(undelayed, K, Ki, Region(0.1, 0.1, 0.5, 2.5), L_min=0.05, L_max=0.1, iters=1)
+    assert out.refused and "actuation_delay_periods = 0" in out.refused and out.L == 0.0
+
+
 def test_service_loads_a_sampled_certificate_and_refuses_a_timing_mismatch(tmp_path):
     from rossgc_mav.artifacts.flight_setup import StartupError, load_setup
 
