@@ -30,6 +30,7 @@ from rossgc_mav.flight.messages import ControlOutput
 __all__ = ["DESCEND_FRACTION", "Controller", "deviation"]
 
 _YAW = 5
+_HORIZONTAL = ((0, 1), (6, 7))  # the (x, y) position and velocity index pairs
 # Descent without an estimate: each rotor's thrust as a fraction of its hover thrust. The vertical
 # acceleration is then -(1 - DESCEND_FRACTION) g (about -1 m/s^2 for the modelled thrust), down as
 # long as the real thrust is within 10 % of the model's (iris: alpha +-5 %), and the rotors keep
@@ -39,10 +40,26 @@ DESCEND_FRACTION = 0.9
 
 
 def deviation(estimate: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """s = estimate - reference (12,), yaw error wrapped to [-pi, pi)."""
-    s = np.asarray(estimate, dtype=float) - np.asarray(reference, dtype=float)
+    """s = estimate - reference (12,) in the reference's heading frame: the horizontal position and
+    velocity errors rotated by -psi_ref, the yaw error wrapped to [-pi, pi). The model is symmetric
+    about the vertical axis (eq. (10): yaw enters only through the rotation, drag is isotropic), so
+    the loop in these coordinates is the loop at psi_ref = 0 where K, the policy and the certificate
+    were made; in world axes a gain made at yaw 0 mixes roll and pitch up at other headings (a 90 deg
+    yaw step flipped the vehicle)."""
+    ref = np.asarray(reference, dtype=float)
+    s = np.asarray(estimate, dtype=float) - ref
     s[_YAW] = (s[_YAW] + np.pi) % (2 * np.pi) - np.pi
+    c, sn = math.cos(ref[_YAW]), math.sin(ref[_YAW])
+    for i, j in _HORIZONTAL:  # (x, y) and (vx, vy): world -> heading axes
+        s[i], s[j] = c * s[i] + sn * s[j], -sn * s[i] + c * s[j]
     return s
+
+
+def heading_rotation(yaw_rad: float) -> np.ndarray:
+    """(3, 3) world -> heading axes for a reference yaw [rad] (what :func:`deviation` applies to
+    position and velocity errors)."""
+    c, sn = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.array([[c, sn, 0.0], [-sn, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 class Controller:

@@ -26,7 +26,7 @@ from typing import Callable
 
 import numpy as np
 
-from rossgc_mav.flight.controller import deviation
+from rossgc_mav.flight.controller import deviation, heading_rotation
 from rossgc_mav.core.trajectory import TABLE6_TIMES_S, TABLE6_WAYPOINTS_M, Trajectory, min_snap
 from rossgc_mav.core.vehicle import N_STATE
 from rossgc_mav.flight.messages import ReferenceSample
@@ -86,11 +86,12 @@ class Governor:
         V0 = float(base @ Pb)
         if V0 > self.bound:
             return lam
-        p0 = r0[0:3]
-        # r(l) moves only the position: s(l) = base - E (p(l) - p0), so V is a quadratic in p(l) - p0
+        p0, R = r0[0:3], heading_rotation(r0[5])
+        # r(l) moves only the position (its yaw is the path's): s(l) = base - E R (p(l) - p0) in the
+        # heading axes of controller.deviation, so V is a quadratic in p(l) - p0
 
         def V_at(lams: np.ndarray) -> np.ndarray:
-            d = path.positions_at(lams) - p0
+            d = (path.positions_at(lams) - p0) @ R.T
             return V0 - 2.0 * (d @ Pb[0:3]) + ((d @ self._P_pos) * d).sum(axis=1)
 
         lo, hi = lam, lam_next

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from rossgc_mav.flight.controller import DESCEND_FRACTION, Controller, deviation
+from rossgc_mav.flight.controller import DESCEND_FRACTION, Controller, deviation, heading_rotation
 
 from rossgc_mav.core.actuators import command_from_thrust, thrust_from_command
 from rossgc_mav.core.model import QuadModel, nominal_gain
@@ -34,10 +34,32 @@ def test_pd_part_is_the_models_nominal_law(model, vehicle):
     for _ in range(5):
         est, ref = rng.normal(scale=0.3, size=12), rng.normal(scale=0.3, size=12)
         ref[5] = est[5] - 0.2  # no wrap in play
-        out = c.step(0.0, deviation(est, ref), use_nn=False)
-        np.testing.assert_allclose(model.hover_thrust + out.u_pd_N, model.nominal_thrusts(est - ref, K))
+        s = deviation(est, ref)
+        out = c.step(0.0, s, use_nn=False)
+        np.testing.assert_allclose(model.hover_thrust + out.u_pd_N, model.nominal_thrusts(s, K))
         # the allocated wrench is hover + K s
-        np.testing.assert_allclose(model.M @ out.thrust_N, model.hover_wrench + K @ (est - ref), atol=1e-12)
+        np.testing.assert_allclose(model.M @ out.thrust_N, model.hover_wrench + K @ s, atol=1e-12)
+
+
+def test_deviation_is_in_the_reference_heading_frame():
+    """Rotating the whole situation about the vertical axis (positions, velocities, yaws) leaves s as
+    it is at reference yaw 0: the gain made at yaw 0 holds at every heading."""
+    rng = np.random.default_rng(4)
+    est, ref = rng.normal(scale=0.3, size=12), rng.normal(scale=0.3, size=12)
+    ref[5] = 0.0
+    s0 = deviation(est, ref)
+    for yaw in (0.7, np.pi / 2, -2.5):
+        R = heading_rotation(yaw).T  # heading -> world: turn the situation by +yaw
+        turned_est, turned_ref = est.copy(), ref.copy()
+        for x in (turned_est, turned_ref):
+            x[0:3], x[6:9] = R @ x[0:3], R @ x[6:9]
+            x[5] += yaw
+        np.testing.assert_allclose(deviation(turned_est, turned_ref), s0, atol=1e-12)
+    east = np.zeros(12)
+    east[1] = -1.0  # 1 m east of a reference that faces west (yaw +90 deg): 1 m behind it
+    ref_west = np.zeros(12)
+    ref_west[5] = np.pi / 2
+    np.testing.assert_allclose(deviation(east, ref_west)[0:2], [-1.0, 0.0], atol=1e-12)
 
 
 def test_yaw_error_is_wrapped():

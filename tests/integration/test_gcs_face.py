@@ -230,8 +230,9 @@ def test_position_setpoints_become_nwu_setpoints(link):
     peer.send(peer.mav.set_position_target_local_ned_encode(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, vel_only,
                                                             0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0))
     cmds = poll_until(face, 2, 0.3)
-    assert cmds == [Setpoint((1.0, -2.0, 3.0), -0.5)]
-    assert face.counters["unsupported:setpoint (only LOCAL_NED positions)"] == 1
+    assert cmds[0] == Setpoint((1.0, -2.0, 3.0), -0.5)
+    vel = cmds[1]  # a velocity setpoint is flown too (it was dropped): 1 m/s north, nothing else given
+    assert vel.vel_m_s == (1.0, -0.0, -0.0) and np.all(np.isnan(vel.pos_m)) and len(cmds) == 2
 
 
 def test_malformed_input_is_counted_and_dropped(link):

@@ -84,7 +84,8 @@ def flying_service(request):
     face = GcsFace(targets=(("127.0.0.1", api_port),))
     stack = build_stack(setup, link, gcs=lambda arming: _RecordingReference(face, arming, certificate_ok=True),
                         mag_declination_rad=math.atan2(e, n), announce=face.announce, failsafe=FailsafeConfig(),
-                        keep_history=True, truth=lambda: sim.truth.state)
+                        keep_history=True, truth=lambda: sim.truth.state,
+                        gps_delay_s=PROFILES[profile].gps_delay_s)  # told, as rossgc serve --gps-delay-ms
     stop = threading.Event()
     service = threading.Thread(target=lambda: stack.service.run(wall_timeout_s=300, stop=stop), daemon=True)
     service.start()
