@@ -1,11 +1,18 @@
 """The mission protocol on the link: MISSION_* messages drive the upload state machine
 (rossgc_mav.gcs.mission.MissionUpload), downloads are served from the accepted mission, and
-progress is reported with MISSION_ITEM_REACHED.
+progress is reported as PX4 reports it.
 
-An uploaded mission is acked for the protocol first; if it cannot be flown (plan_from_items raises)
-a second, negative MISSION_ACK and a STATUSTEXT follow (QGC and MAVSDK show both) and the previous
-mission stays. Geofence and rally uploads are accepted and ignored (not implemented); downloads of
-them are empty.
+An upload that cannot be flown is refused with one MISSION_ACK naming why (MAV_MISSION_UNSUPPORTED,
+_UNSUPPORTED_FRAME, _INVALID_PARAMn, _INVALID_SEQUENCE): at the item (check_item) or, after the last,
+for the mission (plan_from_items); a STATUSTEXT gives the reason, and the previous mission stays.
+Only a mission that will be flown is acked ACCEPTED (MAVSDK's upload_mission then succeeds).
+
+Progress: MISSION_ITEM_REACHED for every item the commander reports reached (each one, also the
+DO_* items, the last, and a return or landing), the last one again once a second up to 10 times (as
+PX4, for a ground station that joined late); MISSION_CURRENT, streamed, also at once when the current
+item or the mission state changes (MAVSDK's mission_progress reaches N/N and is_mission_finished()
+turns True on its COMPLETE). Geofence and rally uploads are accepted and ignored (not implemented);
+downloads of them are empty.
 """
 from __future__ import annotations
 
@@ -15,11 +22,14 @@ from pymavlink.dialects.v20 import common as mav
 from rossgc_mav.core.geodetic import GeoOrigin
 from rossgc_mav.flight import commander as cmd
 from rossgc_mav.gcs.commands import CommandQueue
-from rossgc_mav.gcs.mission import Completed, MissionError, MissionItem, MissionUpload, RequestItem, SendAck, plan_from_items
-from rossgc_mav.gcs.telemetry import Telemetry
+from rossgc_mav.gcs.mission import (Completed, MissionError, MissionItem, MissionUpload, Refused, RequestItem, SendAck,
+                                    check_item, plan_from_items)
+from rossgc_mav.gcs.telemetry import StreamContext, Telemetry, mission_current
 from rossgc_mav.gcs.transport import Handler, Peer, Transport
 
 __all__ = ["MissionService"]
+
+_REACHED_REPEATS, _REPEAT_S = 10, 1.0  # PX4 re-sends the last MISSION_ITEM_REACHED 10 times, at 1 Hz
 
 
 class MissionService:
@@ -31,10 +41,12 @@ class MissionService:
 
     def __init__(self, link: Transport, queue: CommandQueue, origin: GeoOrigin):
         self._link, self._queue, self._origin = link, queue, origin
-        self._upload = MissionUpload()
+        self._upload = MissionUpload(check_item=check_item, check_mission=self._plan)
         self._items: tuple[MissionItem, ...] = ()  # the accepted mission, as uploaded
         self._home_m = np.zeros(3)  # (3,) NWU [m], of the last telemetry: where relative altitudes start
-        self._last_reached = -1
+        self._last_reached = -1  # item seq of the last MISSION_ITEM_REACHED sent (-1: none)
+        self._reached_repeats, self._reached_due_s = 0, 0.0  # its repeats left and when the next is due
+        self._current_sent: tuple | None = None  # (seq, state, count) of the last MISSION_CURRENT sent at once
 
     def handlers(self) -> dict[str, Handler]:
         return {"MISSION_COUNT": self._on_count, "MISSION_ITEM_INT": self._on_item, "MISSION_ITEM": self._on_item,
@@ -51,12 +63,23 @@ class MissionService:
         self._act(self._upload.tick(now))
 
     def publish(self, tel: Telemetry) -> None:
-        """Note the home of ``tel``; MISSION_ITEM_REACHED to everyone when a new item is reached."""
+        """Note the home of ``tel``; MISSION_ITEM_REACHED to everyone for each item reached at this step
+        (the last again each second, 10 times, on ``tel.time_s``), MISSION_CURRENT when it changed."""
         self._home_m = tel.home_m
-        if tel.mission_reached != self._last_reached:
-            self._last_reached = tel.mission_reached
-            if tel.mission_reached >= 0:
-                self._link.broadcast(self._link.encoder.mission_item_reached_encode(tel.mission_reached))
+        for seq in tel.mission_reached_now:
+            self._link.broadcast(self._link.encoder.mission_item_reached_encode(seq))
+        if tel.mission_reached_now:
+            self._last_reached, self._reached_repeats = tel.mission_reached_now[-1], _REACHED_REPEATS
+            self._reached_due_s = tel.time_s + _REPEAT_S
+        elif tel.mission_reached < 0:
+            self._last_reached, self._reached_repeats = -1, 0  # a new mission
+        elif self._reached_repeats > 0 and tel.time_s >= self._reached_due_s:
+            self._link.broadcast(self._link.encoder.mission_item_reached_encode(self._last_reached))
+            self._reached_repeats, self._reached_due_s = self._reached_repeats - 1, tel.time_s + _REPEAT_S
+        current = (max(tel.mission_current, 0), tel.mission_state, len(self._items))
+        if self._items and current != self._current_sent:
+            self._link.broadcast(mission_current(self._link.encoder, tel, StreamContext(0, self._origin, len(self._items))))
+        self._current_sent = current
 
     # --- upload ----------------------------------------------------------------------------------
     def _on_count(self, m, peer: Peer, now: float) -> None:
@@ -72,18 +95,24 @@ class MissionService:
                     a.peer.system_id, a.peer.component_id, a.seq, a.mission_type), a.peer.addr)
             elif isinstance(a, SendAck):
                 self._ack(a.peer, a.result, a.mission_type)
+            elif isinstance(a, Refused):
+                self._link.counters["mission rejected"] += 1
+                self._link.announce(a.reason, mav.MAV_SEVERITY_WARNING)
             elif isinstance(a, Completed):
                 self._completed(a)
+
+    def _plan(self, items):
+        """The commander's mission for ``items`` (MissionError when it cannot be flown)."""
+        return plan_from_items(items, self._origin, self._home_m)
 
     def _completed(self, a: Completed) -> None:
         if a.mission_type != mav.MAV_MISSION_TYPE_MISSION:
             return  # geofence / rally points: accepted and ignored (not implemented)
         try:
-            plan = plan_from_items(a.items, self._origin, self._home_m)
-        except MissionError as e:
+            plan = self._plan(a.items)
+        except MissionError as e:  # (checked before the ACCEPTED went out: only a home change between)
             self._link.counters["mission rejected"] += 1
             self._link.announce(str(e), mav.MAV_SEVERITY_WARNING)
-            self._ack(a.peer, e.result, a.mission_type)
             return
         self._items = a.items
         self._queue.push(plan if a.items else cmd.MissionCleared(), None)

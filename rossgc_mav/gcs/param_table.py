@@ -219,6 +219,8 @@ _ACTING = {
     "MPC_TILTMAX_AIR": (REAL32, "deg", 45.0, "caps the setpoint shaper's horizontal acceleration at g tan(tilt)"),
     "GF_MAX_HOR_DIST": (REAL32, "m", 0.0, "setpoints and gotos farther from home are refused; 0: no limit "
                         "(1000 m, not PX4's 0: a 100 km typo is refused)"),
+    "MPC_JERK_AUTO": (REAL32, "m/s^3", 4.0, "mission legs change speed within this jerk and MPC_ACC_HOR (cruise "
+                      "between smooth ramps, corners blended inside the legs)"),
 }
 
 # PX4 SITL's simulated sensor device ids (calibrated: QGroundControl's sensor setup reads these)

@@ -80,6 +80,8 @@ class Telemetry:
     state_std: np.ndarray | None = None  # (12,) 1-sigma of the estimate, if known (ESTIMATOR_STATUS)
     mission_current: int = -1
     mission_reached: int = -1
+    mission_state: str = "NONE"  # commander.MISSION_STATES (MISSION_CURRENT's mission_state)
+    mission_reached_now: tuple[int, ...] = ()  # item seqs reached at this step (MISSION_ITEM_REACHED each)
     thrust_N: np.ndarray | None = None  # (n_rotors,) rotor thrusts sent at this step [N] (the step record's
     # control.thrust_N; zeros with the motors off); None: not known, the battery sees the avionics only
     battery: BatteryState | None = None  # None: GcsFace.publish fills in its simulated pack
@@ -91,6 +93,7 @@ class Telemetry:
                    landed_state=out.landed_state, estimator_healthy=estimator_healthy,
                    certificate_ok=certificate_ok, home_m=out.home_m, state_std=state_std,
                    mission_current=out.mission_current, mission_reached=out.mission_reached,
+                   mission_state=out.mission_state, mission_reached_now=out.mission_reached_now,
                    thrust_N=None if thrust_N is None else np.asarray(thrust_N, float))
 
 
@@ -185,9 +188,16 @@ def estimator_status(o: mav.MAVLink, tel: Telemetry, ctx: StreamContext):
                                      float(np.hypot(std[0], std[1])), float(std[2]))
 
 
+_MISSION_STATE = {"NONE": mav.MISSION_STATE_NO_MISSION, "NOT_STARTED": mav.MISSION_STATE_NOT_STARTED,
+                  "ACTIVE": mav.MISSION_STATE_ACTIVE, "PAUSED": mav.MISSION_STATE_PAUSED,
+                  "COMPLETE": mav.MISSION_STATE_COMPLETE}
+
+
 def mission_current(o: mav.MAVLink, tel: Telemetry, ctx: StreamContext):
-    """The item flown (0 before the first), the mission's length, active iff in MISSION mode."""
-    state = mav.MISSION_STATE_ACTIVE if tel.mode == "MISSION" else mav.MISSION_STATE_NOT_STARTED
+    """The item flown (0 before the first), the mission's length and its state as PX4 reports it: not
+    started, active (flown in MISSION, or its landing), paused (another mode took over), complete (all
+    items done: MAVSDK's is_mission_finished); no mission: NO_MISSION."""
+    state = _MISSION_STATE.get(tel.mission_state, mav.MISSION_STATE_UNKNOWN)
     return o.mission_current_encode(max(tel.mission_current, 0), ctx.mission_count, state)
 
 

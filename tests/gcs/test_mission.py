@@ -66,14 +66,15 @@ def test_frames_convert_to_nwu():
 
 def test_speed_actions_and_landing():
     items = [item(0, 0, 0, -2.0), item(1, command=mav.MAV_CMD_DO_CHANGE_SPEED, p2=3.0),
-             item(2, command=mav.MAV_CMD_IMAGE_START_CAPTURE), item(3, 10000, 0, -2.0, command=mav.MAV_CMD_NAV_LAND)]
+             item(2, 10000, 0, -2.0, command=mav.MAV_CMD_NAV_LAND)]
     plan = plan_from_items(items, ORIGIN, home_m=(0.0, 0.0, 0.5))
-    assert plan.speed_m_s == 3.0 and plan.item_seq == (0, 3) and plan.land_at_end
+    assert plan.speed_m_s == 3.0 and plan.item_seq == (0, 2) and plan.land_at_end
     np.testing.assert_allclose(plan.waypoints_m[-1], [1.0, 0.0, 0.5])  # lands at home height
 
 
 @pytest.mark.parametrize("bad, result", [
-    (item(0, command=mav.MAV_CMD_DO_JUMP), mav.MAV_MISSION_UNSUPPORTED),
+    (item(0, command=mav.MAV_CMD_IMAGE_START_CAPTURE), mav.MAV_MISSION_UNSUPPORTED),  # no camera to act on
+    (item(0, command=mav.MAV_CMD_DO_JUMP), mav.MAV_MISSION_INVALID_PARAM1),  # a jump to itself
     (item(0, command=mav.MAV_CMD_NAV_SPLINE_WAYPOINT), mav.MAV_MISSION_UNSUPPORTED),
     (item(0, frame=mav.MAV_FRAME_BODY_FRD), mav.MAV_MISSION_UNSUPPORTED_FRAME),
     (item(0, z=math.nan), mav.MAV_MISSION_INVALID_PARAM7),
