@@ -93,6 +93,14 @@ async def _judge_window(svc, t_change: float):
     return np.array([r.truth for r in recs]), np.array([r.t_s for r in recs])
 
 
+async def _flying_at_2_m(sdk, svc):
+    """Connected, taken off to 2 m: (telemetry, offboard plugin, system)."""
+    tel, act = await _connected(sdk, svc)
+    await _take_off(svc, tel, act, 2.0)
+    system = await sdk.first_autopilot(5)
+    return tel, OffboardAsync(system), system
+
+
 def _yaw_rate(psi, t) -> float:
     """Slope of the unwrapped yaw [rad/s] (least squares)."""
     return float(np.polyfit(t, np.unwrap(psi), 1)[0])
@@ -105,9 +113,7 @@ def test_mavsdk_offboard_velocity_ned_body_and_yawspeed_are_followed(flying_serv
 
     async def fly():
         async with _ground_station() as sdk:
-            tel, act = await _connected(sdk, svc)
-            await _take_off(svc, tel, act, 2.0)
-            off = OffboardAsync(await sdk.first_autopilot(5))
+            tel, off, _ = await _flying_at_2_m(sdk, svc)
             # 1 m/s north (NED), facing north
             await asyncio.wait_for(off.set_velocity_ned(VelocityNedYaw(1.0, 0.0, 0.0, 0.0)), 5)
             t_start = await _offboard_started(svc, off)
@@ -179,10 +185,7 @@ def _position_step(svc, north_m: float, arrived_m: float, budget_s: float, yaw_d
 
     async def fly():
         async with _ground_station() as sdk:
-            tel, act = await _connected(sdk, svc)
-            await _take_off(svc, tel, act, 2.0)
-            system = await sdk.first_autopilot(5)
-            off = OffboardAsync(system)
+            tel, off, system = await _flying_at_2_m(sdk, svc)
             out["MPC_XY_VEL_MAX"] = await asyncio.wait_for(ParamAsync(system).get_param_float("MPC_XY_VEL_MAX"), 10)
             n0, w0 = svc.sim.truth.state[0:2]
             target = np.array([n0 + north_m, w0, 2.0])
@@ -237,9 +240,7 @@ def test_mavsdk_offboard_global_position_5_m_north_is_reached(flying_service):
 
     async def fly():
         async with _ground_station() as sdk:
-            tel, act = await _connected(sdk, svc)
-            await _take_off(svc, tel, act, 2.0)
-            off = OffboardAsync(await sdk.first_autopilot(5))
+            tel, off, _ = await _flying_at_2_m(sdk, svc)
             here = await _first(tel.subscribe_position(), 5)
             home_z = float(svc.ref.last.home_m[2])
             n0, w0 = svc.sim.truth.state[0:2]
@@ -268,9 +269,7 @@ def test_mavsdk_offboard_attitude_is_refused_with_a_statustext(flying_service):
 
     async def fly():
         async with _ground_station() as sdk:
-            tel, act = await _connected(sdk, svc)
-            await _take_off(svc, tel, act, 2.0)
-            off = OffboardAsync(await sdk.first_autopilot(5))
+            tel, off, _ = await _flying_at_2_m(sdk, svc)
             said = asyncio.ensure_future(_first(tel.subscribe_status_text(), 10,
                                                 lambda st: "SET_ATTITUDE_TARGET refused" in st.text, "the refusal"))
             await asyncio.sleep(0.1)
