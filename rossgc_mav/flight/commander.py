@@ -722,7 +722,11 @@ class Commander:
                     self._yaw += float(sp.yaw_rate_rad_s) * dt
                     ref[11] = float(sp.yaw_rate_rad_s)
                 elif sp.yaw_rad is not None and np.isfinite(sp.yaw_rad):
-                    self._yaw = float(sp.yaw_rad)
+                    # towards the asked heading at most MPC_YAWRAUTO_MAX (a yaw step with a move tilted 51 deg)
+                    turn = float(np.clip(wrap_pi(float(sp.yaw_rad) - self._yaw), -YAW_RATE_RAD_S * dt,
+                                         YAW_RATE_RAD_S * dt))
+                    self._yaw += turn
+                    ref[11] = turn / dt if dt > 0 else 0.0
         if self._mission_run is not None:
             self._track_mission(t, s, events)  # MISSION: plans its legs (self._move), stops, holds, ends
         if self._move is not None:

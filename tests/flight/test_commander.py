@@ -247,7 +247,8 @@ def test_offboard_needs_a_recent_setpoint_tracks_it_and_holds_when_it_stops():
     out = f.step(sp, SetMode("OFFBOARD"))
     assert all(x.accepted for x in out.verdicts) and out.mode == "OFFBOARD"
     # shaped, not a step: it starts where the vehicle is and arrives within a few seconds
-    assert np.linalg.norm(out.reference[0:3] - f.s[0:3]) < 0.01 and out.reference[5] == pytest.approx(0.3)
+    assert np.linalg.norm(out.reference[0:3] - f.s[0:3]) < 0.01
+    assert out.reference[5] == pytest.approx(np.radians(45.0) * DT)  # turning at MPC_YAWRAUTO_MAX, 45 deg/s
     refs = np.array([f.step(sp).reference for _ in range(int(4.0 / DT))])
     np.testing.assert_allclose(refs[-1, [0, 1, 2, 5]], [1.0, -1.0, 2.5, 0.3], atol=1e-6)
     acc = np.linalg.norm(np.diff(refs[:, 6:8], axis=0), axis=1) / DT
