@@ -79,8 +79,10 @@ async def _offboard_started(svc, off) -> float:
     """Start OFFBOARD (a setpoint already set); the SITL time [s] of the commander's first OFFBOARD step."""
     t_cmd = svc.sim.truth.time_s
     await asyncio.wait_for(off.start(), 10)
-    await _until(svc, lambda: svc.ref.last.mode == "OFFBOARD", 5, "OFFBOARD")
-    return next(t for t, _, mode, _ in svc.ref.steps if t >= t_cmd and mode == "OFFBOARD")
+    # the recorded steps, not ref.last: the service thread sets last before it appends the step
+    await _until(svc, lambda: any(mode == "OFFBOARD" and t >= t_cmd for t, _, mode, _ in list(svc.ref.steps)), 5,
+                 "OFFBOARD")
+    return next(t for t, _, mode, _ in list(svc.ref.steps) if t >= t_cmd and mode == "OFFBOARD")
 
 
 async def _judge_window(svc, t_change: float):
