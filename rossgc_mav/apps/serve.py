@@ -11,7 +11,8 @@ The ground-station face (MAVLink to 127.0.0.1:14550 and :14540, as PX4 SITL) is 
 --trajectory it flies that as a flight from the ground (rossgc_mav/flight/scripted.py: arm once the
 estimate has converged, take off, the reference), which a ground station's HOLD, LAND, RTL, mode
 change, goto or disarm takes over. ``--in-air`` takes over a vehicle already flying (armed at once,
-no face).
+no face). ``--battery-mah N`` sizes the face's simulated pack (BAT1_CAPACITY; rossgc_mav/gcs/battery.py):
+with COM_LOW_BAT_ACT set, a small one tries the battery failsafe in a short flight.
 
 ``--sim ardupilot-json:HOST:PORT`` flies an ArduPilot JSON physics backend instead
 (rossgc_mav/links/ardupilot.py), with ``--source state``: the backend sends no sensor stream the
@@ -52,6 +53,7 @@ from rossgc_mav.flight.failsafe.policy import GCS_LOSS_ACTIONS, FailsafeConfig
 from rossgc_mav.core.geodetic import GeoOrigin
 from rossgc_mav.links.polling import default_spin_s
 from rossgc_mav.links.px4 import STATE_ALT_MODES
+from rossgc_mav.gcs.battery import BatteryParams
 from rossgc_mav.gcs.param_file import ParamFileError, attach
 from rossgc_mav.gcs.param_table import vehicle_table
 from rossgc_mav.gcs.signing import SigningConfig, SigningError, load_key
@@ -111,6 +113,14 @@ def _gps_delay_ms(text: str) -> float:
     if not 0.0 <= ms < 1000.0:
         raise argparse.ArgumentTypeError(f"must be in [0, 1000) ms, found {text}")
     return ms
+
+
+def _battery_mah(text: str) -> float:
+    """--battery-mah: a capacity in [1, 100000] mAh (BAT1_CAPACITY's range here)."""
+    mah = float(text)
+    if not 1.0 <= mah <= 100000.0:
+        raise argparse.ArgumentTypeError(f"must be in [1, 100000] mAh, found {text}")
+    return mah
 
 
 def _parse_setpoint(text: str) -> tuple[float, float, float, float]:
@@ -255,6 +265,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", default=None, metavar="FILE",
                    help="the face's parameter file (QGroundControl's format), read at start and written after "
                         "every accepted PARAM_SET (created then if missing); a bad file is refused")
+    p.add_argument("--battery-mah", type=_battery_mah, default=None, metavar="MAH",
+                   help="the face's simulated pack capacity, 1-100000 mAh (BAT1_CAPACITY, read-only; default "
+                        "5000): a small one runs out in a short flight, to try COM_LOW_BAT_ACT")
     p.add_argument("--no-failsafe", action="store_true",
                    help="no failsafe (stale data > 0.1 s: PD hold; > 0.5 s or diverged: hover 5 s then land)")
     p.add_argument("--gcs-loss-action", choices=GCS_LOSS_ACTIONS, default="rtl",
@@ -319,7 +332,11 @@ def run(args: argparse.Namespace) -> int:
             except SigningError as e:
                 raise StartupError(str(e)) from None
         failsafe = None if args.no_failsafe else FailsafeConfig(gcs_loss_action=args.gcs_loss_action)
-        params = vehicle_table(failsafe=failsafe, gps_delay_ms=args.gps_delay_ms) if args.gcs else None
+        if args.battery_mah is not None and not args.gcs:
+            raise StartupError("--battery-mah sizes the ground-station face's pack (not with --no-gcs / --in-air)")
+        battery = BatteryParams() if args.battery_mah is None else BatteryParams(capacity_mah=args.battery_mah)
+        params = vehicle_table(failsafe=failsafe, battery=battery, gps_delay_ms=args.gps_delay_ms) if args.gcs \
+            else None
         if args.params:
             if not args.gcs:
                 raise StartupError("--params needs the ground-station face (not with --no-gcs / --in-air)")
@@ -356,7 +373,7 @@ def run(args: argparse.Namespace) -> int:
         from rossgc_mav.gcs.face import GcsFace
         from rossgc_mav.gcs.reference import CommandedReference
 
-        face = GcsFace(bind=gcs_bind, targets=gcs_targets, signing=signing, params=params)
+        face = GcsFace(bind=gcs_bind, targets=gcs_targets, signing=signing, params=params, battery=battery)
         announce = face.announce
         gcs = functools.partial(CommandedReference, face, certificate_ok=setup.certificate is not None,
                                 config=params.commander_config(),

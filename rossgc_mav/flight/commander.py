@@ -49,6 +49,12 @@ a landing item ends it at the touchdown. ``mission_state`` is PX4's MISSION_CURR
 ACTIVE, PAUSED (another mode took over: MISSION goes on with the current item), COMPLETE (MISSION
 starts it again). The failsafe's Pause holds a mission, and Resume flies its current item again from
 where the vehicle is.
+
+Geofence (rossgc_mav.flight.geofence: the uploaded areas, :class:`FenceUploaded`, with GF_MAX_HOR_DIST and
+GF_MAX_VER_DIST): gotos outside it are refused, and so are the start of a mission with a position outside
+(PX4's feasibility check) and arming outside its areas while GF_ACTION is not 0. Armed in the air, a
+breach's onset is announced ("geofence breached: ...") and GF_ACTION taken once (hold, return, land,
+terminate: motors off); back inside for a second re-arms it. ``fence_breach`` says what is breached now.
 """
 from __future__ import annotations
 
@@ -61,6 +67,7 @@ import numpy as np
 from rossgc_mav.core.frames import wrap_pi
 from rossgc_mav.core.trajectory import Trajectory, min_snap
 from rossgc_mav.core.vehicle import N_STATE
+from rossgc_mav.flight.geofence import Geofence, breach_response
 from rossgc_mav.flight.land_detector import LandDetection
 from rossgc_mav.flight.messages import Estimate
 from rossgc_mav.flight.mission_items import (MAX_FLOWN_ITEMS, MISSION_STATES, POSITION_ITEMS, MissionDelay,
@@ -76,7 +83,7 @@ __all__ = ["inputs_from_estimate",
     "Pause", "Resume", "MissionUploaded", "MissionCleared", "SetParam", "Command", "Verdict", "CommanderConfig",
     "MissionWaypoint", "MissionTakeoff", "MissionLand", "MissionReturn", "MissionLoiter", "MissionDelay",
     "MissionSpeed", "MissionJump", "MissionSetHome", "MissionItemCommand", "flatten_mission", "MISSION_STATES",
-    "MAX_FLOWN_ITEMS",
+    "MAX_FLOWN_ITEMS", "FenceUploaded", "FenceCleared",
     "CommanderInputs", "CommanderOutput", "Commander", "MODES", "LANDED_STATES",
 ]
 
@@ -210,13 +217,25 @@ class MissionCleared:
 
 
 @dataclass(frozen=True)
+class FenceUploaded:
+    """The geofence's areas, uploaded (rossgc_mav.flight.geofence; its distance limits are the commander's
+    GF_MAX_HOR_DIST / GF_MAX_VER_DIST, not this fence's)."""
+    fence: Geofence
+
+
+@dataclass(frozen=True)
+class FenceCleared:
+    pass
+
+
+@dataclass(frozen=True)
 class SetParam:
     name: str  # a key of CommanderConfig.PARAMS
     value: float
 
 
 Command = (Arm | Disarm | Takeoff | Land | Hold | ReturnToLaunch | SetMode | Setpoint | Goto | Pause | Resume
-           | MissionUploaded | MissionCleared | SetParam)
+           | MissionUploaded | MissionCleared | FenceUploaded | FenceCleared | SetParam)
 
 
 @dataclass(frozen=True)
@@ -255,8 +274,13 @@ class CommanderConfig:
     acc_hor_m_s2: float = 3.0  # PX4 MPC_ACC_HOR: the setpoint shaper's horizontal acceleration limit
     tilt_max_deg: float = 45.0  # PX4 MPC_TILTMAX_AIR: caps the shaper's acceleration at g tan(tilt)
     jerk_auto_m_s3: float = 4.0  # PX4 MPC_JERK_AUTO: mission legs change speed within this jerk and MPC_ACC_HOR
+    low_bat_action: int = 0  # PX4 COM_LOW_BAT_ACT: acted on by the GCS face's battery failsafe (gcs/battery_failsafe.py)
     max_hor_dist_m: float = 1000.0  # PX4 GF_MAX_HOR_DIST: farther targets from home refused; 0: no limit
-    # (PX4's default is 0; 1 km here, so that a typo of 100 km is refused rather than flown)
+    # (PX4's default is 0; 1 km here, so that a typo of 100 km is refused rather than flown); flying
+    # farther breaches the geofence
+    max_ver_dist_m: float = 0.0  # PX4 GF_MAX_VER_DIST: higher above home breaches the geofence; 0: no limit
+    fence_action: int = 2  # PX4 GF_ACTION on a breach (geofence.FENCE_ACTIONS): 0 none, 1 warning, 2 hold,
+    # 3 return, 4 terminate (motors off), 5 land
 
     # PX4 parameter name -> (field, min, max): the parameters the commander acts on; the GCS face serves
     # them over PARAM_* with the read-only ones (rossgc_mav/gcs/param_table.py: types, units, PX4 defaults).
@@ -280,6 +304,9 @@ class CommanderConfig:
         "MPC_TILTMAX_AIR": ("tilt_max_deg", 20.0, 89.0),
         "GF_MAX_HOR_DIST": ("max_hor_dist_m", 0.0, 10000.0),
         "MPC_JERK_AUTO": ("jerk_auto_m_s3", 1.0, 80.0),
+        "GF_MAX_VER_DIST": ("max_ver_dist_m", 0.0, 10000.0),
+        "GF_ACTION": ("fence_action", 0, 5),
+        "COM_LOW_BAT_ACT": ("low_bat_action", 0.0, 3.0),
     }
 
     def shaper_limits(self) -> ShaperLimits:
@@ -299,6 +326,10 @@ class CommanderConfig:
         f, lo, hi = self.PARAMS[name]
         if not (np.isfinite(value) and lo <= value <= hi):
             raise ValueError(f"{name} = {value:g} outside [{lo:g}, {hi:g}]")  # one STATUSTEXT (<= 50 chars)
+        if isinstance(getattr(self, f), int):  # an enum (GF_ACTION)
+            if not float(value).is_integer():
+                raise ValueError(f"{name} is an integer, found {value:g}")
+            return dataclasses.replace(self, **{f: int(value)})
         return dataclasses.replace(self, **{f: float(value)})
 
 
@@ -342,6 +373,7 @@ class CommanderOutput:
     config: CommanderConfig = field(default_factory=CommanderConfig)
     mission_state: str = "NONE"  # one of MISSION_STATES (MISSION_CURRENT's mission_state)
     mission_reached_now: tuple[int, ...] = ()  # item seqs reached at this step, in order (MISSION_ITEM_REACHED)
+    fence_breach: str = ""  # what the vehicle breaches of the geofence now ("": inside, or on the ground)
 
 
 @dataclass(frozen=True)
@@ -370,6 +402,8 @@ class _Paused:
 
 
 _MIN_LEG_M = 0.2  # an RTL climb or descent shorter than this is no leg of its own [m]
+_FENCE_REARM_S = 1.0  # back inside the geofence this long re-arms its breach action [s]
+_FENCE_SAYS = {"warning": "", "hold": "; holding", "return": "; RTL", "land": "; landing"}  # the breach's event
 
 
 def _move(start_m, points_m, t0: float, speed: float, min_s: float, yaw: float, seqs=(),
@@ -447,6 +481,10 @@ class Commander:
         self._mission_reached_now: list[int] = []  # item seqs reached at this step
         self._after_move = "HOLD"  # what a finished move turns into: HOLD or LAND
         self._last_t: float | None = None
+        self._fence = Geofence()  # the uploaded areas (the limits: config)
+        self._fence_breach = ""  # this step's breach ("": none)
+        self._fence_tripped = False  # GF_ACTION taken for the breach under way
+        self._fence_clear_since: float | None = None  # inside since [s] (None: breached)
 
     # --- public ---------------------------------------------------------------------------------
     def update(self, t_s: float, inputs: CommanderInputs) -> CommanderOutput:
@@ -491,6 +529,7 @@ class Commander:
         verdicts = tuple(self._handle(c, t_s, s, inputs, events) for c in inputs.commands)
         for c in inputs.failsafe:
             self._handle(c, t_s, s, inputs, events, from_failsafe=True)
+        self._check_fence(t_s, s, events)
         ref = self._step(t_s, dt, s, events)
         return CommanderOutput(
             time_s=t_s, armed=self._armed, mode=self._mode, landed_state=self._landed_state(),
@@ -498,7 +537,8 @@ class Commander:
             mission_count=self._mission_count,
             mission_current=self._mission_current, mission_reached=self._mission_reached,
             estimate_converged=not self._not_converged(t_s, inputs), config=self.config,
-            mission_state=self._mission_state(), mission_reached_now=tuple(self._mission_reached_now))
+            mission_state=self._mission_state(), mission_reached_now=tuple(self._mission_reached_now),
+            fence_breach=self._fence_breach)
 
     # --- commands -------------------------------------------------------------------------------
     def _handle(self, c, t: float, s: np.ndarray, inputs: CommanderInputs, events: list[str],
@@ -522,6 +562,9 @@ class Commander:
             return Verdict(True)
         if isinstance(c, MissionUploaded):
             return self._mission_uploaded(c, t, s, events)
+        if isinstance(c, (FenceUploaded, FenceCleared)):
+            self._fence = c.fence if isinstance(c, FenceUploaded) else Geofence()
+            return Verdict(True)
         if isinstance(c, MissionCleared):
             if self._mode == "MISSION":
                 self._enter_hold(s)
@@ -563,8 +606,8 @@ class Commander:
         if isinstance(c, Goto):
             if not np.all(np.isfinite(c.pos_m)):
                 return Verdict(False, "goto denied: not finite")
-            if why := self._too_far(c.pos_m, "goto"):
-                return Verdict(False, why)
+            if why := self._geofence().breach(c.pos_m, self._home):
+                return Verdict(False, f"goto denied: outside geofence: {why}")
             yaw = self._yaw if c.yaw_rad is None or not np.isfinite(c.yaw_rad) else float(c.yaw_rad)
             self._start_move(t, [c.pos_m], yaw, "HOLD")
             self._mode = "HOLD"  # PX4 flies DO_REPOSITION in AUTO.LOITER
@@ -583,6 +626,8 @@ class Commander:
             return Verdict(False, "arming denied: no valid stability certificate")
         if not np.linalg.norm(s[6:9]) <= self.config.arm_max_speed_m_s:
             return Verdict(False, "arming denied: vehicle is moving")
+        if self.config.fence_action and (why := self._geofence().breach(s[0:3], s[0:3])):
+            return Verdict(False, f"arming denied: outside geofence: {why}")  # PX4's geofence arming check
         self._armed, self._armed_at, self._airborne = True, t, False
         self._home = s[0:3].copy()
         self._yaw = float(s[5])
@@ -660,6 +705,8 @@ class Commander:
         elif mode == "MISSION":
             if self._mission is None or not self._mission.program():
                 return Verdict(False, "mission denied: no mission uploaded")
+            if why := self._mission_outside_fence(s):
+                return Verdict(False, why)
             self._mission_start(t, s)
         else:
             return Verdict(False, f"mode {mode} not supported")
@@ -1057,6 +1104,52 @@ class Commander:
         limit = self.config.max_hor_dist_m
         d = float(np.hypot(*(np.asarray(pos_m, float)[0:2] - self._home[0:2]))) if self._home is not None else 0.0
         return f"{what} denied: {d:.0f} m from home > GF_MAX_HOR_DIST {limit:g}" if limit > 0 and d > limit else ""
+
+    # --- geofence (rossgc_mav/flight/geofence.py) --------------------------------------------------------
+    def _geofence(self) -> Geofence:
+        """The uploaded areas with GF_MAX_HOR_DIST and GF_MAX_VER_DIST."""
+        return self._fence.with_limits(self.config.max_hor_dist_m, self.config.max_ver_dist_m)
+
+    def _check_fence(self, t, s, events):
+        """PX4's geofence monitor: armed and in the air, a breach's onset is announced and GF_ACTION taken,
+        once; inside again for _FENCE_REARM_S re-arms it (estimate noise at the boundary would otherwise
+        repeat the action at every crossing)."""
+        flying = self._armed and not self._landing.landed
+        self._fence_breach = self._geofence().breach(s[0:3], self._home) if flying else ""
+        if not self._fence_breach:
+            self._fence_clear_since = t if self._fence_clear_since is None else self._fence_clear_since
+            self._fence_tripped = self._fence_tripped and t - self._fence_clear_since < _FENCE_REARM_S
+            return
+        self._fence_clear_since = None
+        if not self._fence_tripped:
+            self._fence_tripped = True
+            self._fence_act(t, s, events, f"geofence breached: {self._fence_breach}")
+
+    def _fence_act(self, t, s, events, text: str):
+        """GF_ACTION for a breach (geofence.breach_response: what, in this mode)."""
+        action = breach_response(int(self.config.fence_action), self._mode)
+        if action == "terminate":
+            self._disarm(s, events, f"{text}; flight terminated")
+            return
+        if action == "hold":
+            self._enter_hold(s)
+        elif action == "return":
+            self._rtl(t, s)
+        elif action == "land":
+            self._enter_land(s)
+        if action in _FENCE_SAYS:
+            self._paused = self._paused if action == "warning" else None  # the action replaces a failsafe pause
+            events.append(text + _FENCE_SAYS[action])
+
+    def _mission_outside_fence(self, s) -> str:
+        """Why the mission cannot be started for the geofence (PX4's mission feasibility check), or "": the
+        first position item whose position (from home, for the relative altitudes) breaches it."""
+        fence, here = self._geofence(), s[0:3]
+        for it in self._mission.program():
+            if isinstance(it, POSITION_ITEMS):
+                if why := fence.breach(self._mission_pos(it, self._home, here), self._home):
+                    return f"mission denied: item {it.seq} outside geofence: {why}"
+        return ""
 
     def _enter_hold(self, s):
         self._mode, self._move, self._hold = "HOLD", None, s[0:3].copy()

@@ -1,6 +1,12 @@
 """A simulated flight battery: what a PX4 power module would report (pack voltage, current, charge
 used, remaining charge) for the rotor thrusts the service sends. The ground-station face reports it in
-SYS_STATUS and BATTERY_STATUS; nothing here acts on it (a low-battery failsafe is not part of this).
+SYS_STATUS and BATTERY_STATUS, and its battery failsafe (rossgc_mav/gcs/battery_failsafe.py,
+COM_LOW_BAT_ACT) acts on the warning level computed here.
+
+The capacity is set at start (``rossgc serve --battery-mah N``, reported read-only as BAT1_CAPACITY):
+a small pack runs out within one test flight. PX4 SITL drains its simulated battery by time instead
+(SIM_BAT_DRAIN, down to SIM_BAT_MIN_PCT, whatever the vehicle does); here the drain follows the thrust
+flown, so a longer hover or a climb empties the pack sooner, as a real one.
 
 Model, on the sensor clock (simulated time in SITL); units in the names:
     rotor power    P = sum_i max(T_i, 0)^1.5 / (eta * sqrt(2 rho A))      [W], T_i rotor thrust [N]

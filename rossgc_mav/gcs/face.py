@@ -13,6 +13,7 @@ and to every peer that has sent to it; replies go back to the asker.
     services.ProtocolServices     PING, TIMESYNC, MAVLink-FTP
     streams.TelemetryStreams      rate-limited telemetry (telemetry.py builds each message)
     battery.SimulatedBattery      the pack reported in SYS_STATUS / BATTERY_STATUS, loaded by the sent thrusts
+    battery_failsafe.BatteryFailsafe  COM_LOW_BAT_ACT: warnings, RTL / LAND, arming refused on a critical pack
     statustext.TransitionLimiter  at most one "NN engaged/disengaged" per 5 s (the latest state wins)
 
 Per control step the owner calls, in this order:
@@ -28,7 +29,11 @@ Malformed or unsupported input is counted in ``face.counters`` and logged, never
 
 Battery: each ``publish`` advances the simulated pack to the telemetry's time (the sensor clock) with
 the rotor thrusts it carries (``Telemetry.thrust_N``; without them only the avionics load the pack),
-unless the telemetry brings a battery reading of its own. Announcements: long texts go as MAVLink 2
+unless the telemetry brings a battery reading of its own. The battery failsafe decides on that reading
+(rossgc_mav/gcs/battery_failsafe.py): its STATUSTEXT goes out at once, its RTL or LAND goes to the
+commander with the commands of the next ``poll`` (first, so that a ground station's command of the same
+poll wins), and while the pack is CRITICAL or worse every Arm of a poll is answered DENIED by the face
+itself, before the commander sees it. Announcements: long texts go as MAVLink 2
 STATUSTEXT chunks; "NN engaged" / "NN disengaged" at most once per ``announce_holdoff_s`` of the
 clock (statustext.TransitionLimiter; held ones are counted as ``announce_held``).
 
@@ -42,12 +47,15 @@ unsigned. Without ``signing`` nothing is checked (signed frames are read like un
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 
 from pymavlink.dialects.v20 import common as mav
 
 from rossgc_mav.core.geodetic import PX4_SITL_ORIGIN, GeoOrigin
+from rossgc_mav.flight.commander import Arm, Verdict
 from rossgc_mav.gcs.battery import BatteryParams, SimulatedBattery
+from rossgc_mav.gcs.battery_failsafe import BatteryDecision, BatteryFailsafe, BatteryInputs, arm_refusal
 from rossgc_mav.gcs.commands import CommandQueue, CommandService
 from rossgc_mav.gcs.mission_service import MissionService
 from rossgc_mav.gcs.parameters import ParameterService
@@ -87,6 +95,11 @@ class GcsFace:
         self.system_id, self.component_id, self.origin = system_id, component_id, origin
         self._clock = clock
         self._battery = SimulatedBattery(battery)
+        self._battery_failsafe = BatteryFailsafe()
+        self._pack_level, self._pack_time_s = "OK", 0.0  # of the last published battery reading
+        self._battery_orders: list[BatteryDecision] = []  # decided at publish, to the commander at the next poll
+        self._battery_decisions: list[BatteryDecision] = []  # every one so far (at most a handful)
+        self._vetoed: dict[int, Verdict] = {}  # index in the last poll's commands -> the face's own denial
         self._limiter = TransitionLimiter(announce_holdoff_s)
         self._link = Transport(bind, port, targets, system_id, component_id, signing)
         self.address = self._link.address
@@ -98,9 +111,9 @@ class GcsFace:
         self._queue = CommandQueue(self._link.announce)
         self._missions = MissionService(self._link, self._queue, origin)
         self._streams = TelemetryStreams(self._link, system_id, origin, self._missions.item_count)
-        for service in (CommandService(self._link, self._queue, self._streams, origin),
-                        ParameterService(self._link, self._queue, params), self._missions,
-                        ProtocolServices(self._link)):
+        self._params = ParameterService(self._link, self._queue, params)
+        for service in (CommandService(self._link, self._queue, self._streams, origin), self._params,
+                        self._missions, ProtocolServices(self._link)):
             self._link.register(service.handlers())
 
     @property
@@ -110,22 +123,38 @@ class GcsFace:
         return self._link.last_heard_s
 
     @property
+    def battery_decisions(self) -> tuple[BatteryDecision, ...]:
+        """The battery failsafe's decisions so far, in order (each with its telemetry time [s])."""
+        return tuple(self._battery_decisions)
+
+    @property
     def peers(self) -> tuple:
         """Addresses that have sent us something."""
         return self._link.peers
 
     def poll(self) -> tuple:
-        """Read everything waiting; answer link-level requests; return commander commands.
-        Commands of the previous poll that were never answered are dropped (counted)."""
+        """Read everything waiting; answer link-level requests; return commander commands (the battery
+        failsafe's first; an Arm refused on a critical pack left out). Commands of the previous poll that
+        were never answered are dropped (counted)."""
         self.counters["unanswered"] += self._queue.begin()
+        for d in self._battery_orders:
+            self._queue.push(d.command, functools.partial(self._on_battery_verdict, d))
+        self._battery_orders = []
         now = self._clock()
         self._link.receive(now)
         self._missions.tick(now)
         self._release_announcements(now)
-        return self._queue.commands()
+        commands = self._queue.commands()
+        why = arm_refusal(self._pack_level)
+        self._vetoed = {i: Verdict(False, why) for i, c in enumerate(commands) if why and isinstance(c, Arm)}
+        return tuple(c for i, c in enumerate(commands) if i not in self._vetoed)
 
     def answer(self, verdicts) -> None:
         """Send the replies for the commands of the last ``poll`` (``verdicts[i]`` for command i)."""
+        verdicts = list(verdicts)
+        for i in sorted(self._vetoed):  # the face's own denials back in their places
+            verdicts.insert(i, self._vetoed[i])
+        self._vetoed = {}
         self._queue.answer(verdicts)
 
     def publish(self, tel: Telemetry) -> None:
@@ -133,6 +162,10 @@ class GcsFace:
         battery is advanced to ``tel.time_s`` unless ``tel`` has one."""
         if tel.battery is None:
             tel = dataclasses.replace(tel, battery=self._battery.update(tel.time_s, tel.thrust_N))
+        self._pack_level, self._pack_time_s = tel.battery.warning, tel.time_s
+        self._battery_decided(self._battery_failsafe.update(tel.time_s, BatteryInputs(
+            tel.battery.warning, int(self._params.table.value("COM_LOW_BAT_ACT")), tel.armed, tel.mode,
+            tel.landed_state == "ON_GROUND")))
         now = self._clock()
         self._streams.publish(tel, now)
         self._missions.publish(tel)
@@ -146,6 +179,18 @@ class GcsFace:
             self.counters["announce_held"] += 1
         for t, sev in out:
             self._link.announce(t, sev)
+
+    def _battery_decided(self, d: BatteryDecision | None) -> None:
+        if d is None:
+            return
+        self._battery_decisions.append(d)
+        self._link.announce(d.text, d.severity)
+        if d.command is not None:
+            self._battery_orders.append(d)
+
+    def _on_battery_verdict(self, d: BatteryDecision, verdict: Verdict) -> None:
+        if not verdict.accepted:  # (the queue announces the reason)
+            self._battery_decided(self._battery_failsafe.refused(self._pack_time_s, d))
 
     def _release_announcements(self, now: float) -> None:
         for t, sev in self._limiter.due(now):

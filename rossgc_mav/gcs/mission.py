@@ -8,7 +8,8 @@ sends the requests/acks it returns; a lost item is re-requested every ``retry_s`
 with one MISSION_ACK naming why (MAV_MISSION_UNSUPPORTED, _INVALID_PARAMn, ...), as PX4 refuses it:
 an item at its arrival (:func:`check_item`: command, frame, parameters), the whole mission after the
 last item (:func:`plan_from_items`: jump targets, nothing after a landing or return); never accepted
-and then dropped.
+and then dropped. Geofence and rally uploads run through the same machine with their own checks
+(rossgc_mav/gcs/fence_items.py).
 
 :func:`plan_from_items` turns the received items into the commander's
 :class:`~rossgc_mav.flight.commander.MissionUploaded` (its ``items``: the commander's mission item
@@ -130,15 +131,17 @@ class Completed:
 class MissionUpload:
     """One upload at a time; a new MISSION_COUNT restarts it. ``peer`` is opaque (who to answer).
 
-    ``check_item(item)`` and ``check_mission(items)`` (missions only, not fences or rally points) raise
-    MissionError for an item, or a complete mission, that cannot be flown: the upload ends with one
-    MISSION_ACK of that result (and a Refused), as PX4 ends it."""
+    ``check_item(item)`` and ``check_mission(items)`` (missions) raise MissionError for an item, or a
+    complete mission, that cannot be flown: the upload ends with one MISSION_ACK of that result (and a
+    Refused), as PX4 ends it. ``checks``: {mission_type: (check_item, check_all)} the same for the other
+    types (fence, rally points); a type without checks is accepted as it comes."""
 
     def __init__(self, retry_s: float = 0.5, retries: int = 5,
                  check_item: Callable[[MissionItem], None] | None = None,
-                 check_mission: Callable[[tuple[MissionItem, ...]], None] | None = None):
+                 check_mission: Callable[[tuple[MissionItem, ...]], None] | None = None,
+                 checks: dict[int, tuple] | None = None):
         self.retry_s, self.retries = retry_s, retries
-        self._check_item, self._check_mission = check_item, check_mission
+        self._checks = {mav.MAV_MISSION_TYPE_MISSION: (check_item, check_mission), **(checks or {})}
         self._count = 0
         self._items: list[MissionItem] = []
         self._type = mav.MAV_MISSION_TYPE_MISSION
@@ -167,21 +170,22 @@ class MissionUpload:
             return []  # duplicate of the last one (our next request crossed it)
         if item.seq != len(self._items):
             return self._request(t_s)  # out of order: ask again for the one we need
-        if refused := self._refusal(self._check_item, item):
+        check_item, check_all = self._checks.get(self._type, (None, None))
+        if refused := self._refusal(check_item, item):
             return refused
         self._items.append(item)
         if len(self._items) < self._count:
             return self._request(t_s)
-        if refused := self._refusal(self._check_mission, tuple(self._items)):
+        if refused := self._refusal(check_all, tuple(self._items)):
             return refused
         self._peer = None
         return [SendAck(mav.MAV_MISSION_ACCEPTED, self._type, peer),
                 Completed(tuple(self._items), self._type, peer)]
 
     def _refusal(self, check, arg) -> list:
-        """[] when ``check`` passes ``arg`` (or there is none, or this is no mission); else the transfer
-        ends: [SendAck(result), Refused(reason)]."""
-        if check is None or self._type != mav.MAV_MISSION_TYPE_MISSION:
+        """[] when ``check`` passes ``arg`` (or there is none); else the transfer ends: [SendAck(result),
+        Refused(reason)]."""
+        if check is None:
             return []
         try:
             check(arg)

@@ -1,6 +1,6 @@
 """The vehicle's PX4 parameters as ground stations and MAVSDK read them: names, types, units, ranges
-and values, each either ACTING (the commander flies by it: rossgc_mav.flight.commander
-CommanderConfig.PARAMS, same range) or READ-ONLY (it reports what the service does, and a set is
+and values, each either ACTING (held in rossgc_mav.flight.commander CommanderConfig.PARAMS, same range:
+the commander flies by it, except COM_LOW_BAT_ACT, which the face's battery failsafe reads) or READ-ONLY (it reports what the service does, and a set is
 refused with the reason). The wire side is rossgc_mav/gcs/parameters.py, the file side
 rossgc_mav/gcs/param_file.py.
 
@@ -217,10 +217,16 @@ _ACTING = {
                          "MPC_LAND_SPEED)"),
     "MPC_ACC_HOR": (REAL32, "m/s^2", 3.0, "the setpoint shaper's horizontal acceleration limit (offboard)"),
     "MPC_TILTMAX_AIR": (REAL32, "deg", 45.0, "caps the setpoint shaper's horizontal acceleration at g tan(tilt)"),
-    "GF_MAX_HOR_DIST": (REAL32, "m", 0.0, "setpoints and gotos farther from home are refused; 0: no limit "
-                        "(1000 m, not PX4's 0: a 100 km typo is refused)"),
+    "GF_MAX_HOR_DIST": (REAL32, "m", 0.0, "setpoints and gotos farther from home are refused, flying farther "
+                        "breaches the geofence; 0: no limit (1000 m, not PX4's 0: a 100 km typo is refused)"),
+    "GF_MAX_VER_DIST": (REAL32, "m", 0.0, "gotos and mission items higher above home are refused, flying higher "
+                        "breaches the geofence; 0: no limit"),
+    "GF_ACTION": (INT32, "", 2, "geofence breach action: 0 none, 1 warning, 2 hold, 3 return, 4 terminate "
+                  "(motors off), 5 land"),
     "MPC_JERK_AUTO": (REAL32, "m/s^3", 4.0, "mission legs change speed within this jerk and MPC_ACC_HOR (cruise "
                       "between smooth ramps, corners blended inside the legs)"),
+    "COM_LOW_BAT_ACT": (INT32, "", 0, "battery failsafe: 0 warning, 1 return, 2 land at critical, 3 return at "
+                        "critical and land at emergency (gcs/battery_failsafe.py)"),
 }
 
 # PX4 SITL's simulated sensor device ids (calibrated: QGroundControl's sensor setup reads these)
@@ -251,8 +257,6 @@ def _read_only(failsafe: FailsafeConfig | None, battery: BatteryParams, gps_dela
         ("COM_OBL_RC_ACT", INT32, 5, 0, 7, "", 0, "offboard loss holds", "offboard loss: 5 hold"),
         ("COM_RC_IN_MODE", INT32, 4, 0, 8, "", 3, "no manual control", "4: sticks disabled"),
         ("NAV_RCL_ACT", INT32, 0, 0, 7, "", 2, "no RC link", "RC loss action: 0 disabled (no RC)"),
-        ("GF_ACTION", INT32, 0, 0, 5, "", 2, "no geofence", "geofence breach action: 0 none"),
-        ("GF_MAX_VER_DIST", REAL32, 0.0, 0.0, 10000.0, "m", 0.0, "no geofence", "0: no vertical limit"),
         ("RTL_TYPE", INT32, 0, 0, 3, "", 0, "RTL goes home directly", "0: home, direct"),
         ("RTL_CONE_ANG", INT32, 0, 0, 90, "deg", 45, "RTL always climbs", "0: climb to RTL_RETURN_ALT"),
         ("MAV_SYS_ID", INT32, system_id, 1, 250, "", 1, "the face's system id", "MAVLink system id"),
@@ -288,7 +292,7 @@ def _read_only(failsafe: FailsafeConfig | None, battery: BatteryParams, gps_dela
         ("LNDMC_LOW_T_THR", REAL32, ld["low_thrust_fraction"], 0.1, 0.9, "", 0.3, "the land detector's",
          "land detector: low thrust, of hover thrust"),
         ("BAT1_N_CELLS", INT32, b.n_cells, 1, 16, "", 0, "the simulated pack", "cells in series"),
-        ("BAT1_CAPACITY", REAL32, b.capacity_mah, -1.0, 100000.0, "mAh", -1.0, "the simulated pack", "capacity"),
+        ("BAT1_CAPACITY", REAL32, b.capacity_mah, -1.0, 100000.0, "mAh", -1.0, "set by --battery-mah", "capacity"),
         ("BAT1_V_CHARGED", REAL32, b.v_charged_v, 1.0, 10.0, "V", 4.05, "the simulated pack", "full cell voltage"),
         ("BAT1_V_EMPTY", REAL32, b.v_empty_v, 1.0, 10.0, "V", 3.6, "the simulated pack", "empty cell voltage"),
         ("BAT1_R_INTERNAL", REAL32, b.r_internal_ohm, -1.0, 0.2, "Ohm", -1.0, "the simulated pack",
@@ -298,7 +302,6 @@ def _read_only(failsafe: FailsafeConfig | None, battery: BatteryParams, gps_dela
          "critical battery, of capacity"),
         ("BAT_EMERGEN_THR", REAL32, b.emergen_thr, 0.03, 0.5, "", 0.05, "the simulated pack",
          "emergency battery, of capacity"),
-        ("COM_LOW_BAT_ACT", INT32, 0, 0, 3, "", 0, "no battery failsafe", "0: warning only"),
     ]
     return [ParamDef(name, kind, float(value), float(lo), float(hi), unit, desc, float(px4), read_only=why)
             for name, kind, value, lo, hi, unit, px4, why, desc in rows]

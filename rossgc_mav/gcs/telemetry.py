@@ -28,6 +28,7 @@ from rossgc_mav.core.frames import FLIP, dcm_from_quat, quat_from_euler, state_t
 from rossgc_mav.core.geodetic import GeoOrigin
 from rossgc_mav.flight.commander import CommanderOutput
 from rossgc_mav.gcs.battery import BatteryState
+from rossgc_mav.gcs.battery_failsafe import arm_refusal
 from rossgc_mav.gcs.extra_messages import MAVLink_protocol_version_message
 
 __all__ = ["Telemetry", "StreamContext", "PX4_MODES", "Builder", "BUILDERS", "heartbeat", "sys_status", "extended_sys_state",
@@ -54,7 +55,8 @@ _LANDED = {"ON_GROUND": mav.MAV_LANDED_STATE_ON_GROUND, "TAKEOFF": mav.MAV_LANDE
            "IN_AIR": mav.MAV_LANDED_STATE_IN_AIR, "LANDING": mav.MAV_LANDED_STATE_LANDING}
 _CAPABILITIES = (mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                  | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                 | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+                 | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                 | mav.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | mav.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
 _VERSION = (0, 1, 0)  # rossgc-mav version, in AUTOPILOT_VERSION (PX4 encoding, type 255 = release)
 _BATTERY = mav.MAV_SYS_STATUS_SENSOR_BATTERY
 _CHARGE_STATE = {"OK": mav.MAV_BATTERY_CHARGE_STATE_OK, "LOW": mav.MAV_BATTERY_CHARGE_STATE_LOW,
@@ -120,12 +122,13 @@ def heartbeat(o: mav.MAVLink, tel: Telemetry, ctx: StreamContext):
 
 def sys_status(o: mav.MAVLink, tel: Telemetry, ctx: StreamContext):
     """Sensors healthy iff the estimator is; PREARM_CHECK healthy iff arming would be accepted
-    (MAVSDK's health and is_armable); the battery [mV, cA, %] (healthy while its charge is not low),
-    or unknown without one."""
+    (MAVSDK's health and is_armable: not on a CRITICAL or EMERGENCY pack, as PX4's battery prearm
+    check); the battery [mV, cA, %] (healthy while its charge is not low), or unknown without one."""
     b = tel.battery
     present = _SENSORS | _PREARM | (_BATTERY if b is not None else 0)
+    pack_ok = b is None or not arm_refusal(b.warning)
     health = (_SENSORS if tel.estimator_healthy else 0) | (
-        _PREARM if tel.estimator_healthy and tel.certificate_ok else 0) | (
+        _PREARM if tel.estimator_healthy and tel.certificate_ok and pack_ok else 0) | (
         _BATTERY if b is not None and b.warning == "OK" else 0)
     mv, ca, pct = (_U16_UNKNOWN, -1, -1) if b is None else (_millivolts(b), _centiamps(b), b.remaining_pct)
     return o.sys_status_encode(present, present, health, 0, mv, ca, pct, 0, 0, 0, 0, 0, 0)
