@@ -155,7 +155,7 @@ def check_sampled_certificate(cert: SampledCertificate, n_samples: int = 200_000
     zs = np.array(ex["z_scale"], float)
     mult = ex["multipliers"]
     try:
-        prob = build_problem(lif, b, L, zs)
+        prob = build_problem(lif, b, L, zs, remainder_norm=str(ex.get("remainder", {}).get("norm", "si")))
         lam = np.array(mult["lambda"], float)
         if lam.shape != (prob.n_e + 1,) or np.any(lam < 0) or float(mult["gamma"]) < 0:
             raise ValueError(f"multipliers: expected {prob.n_e + 1} lambdas >= 0 and gamma >= 0")

@@ -44,6 +44,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--region", metavar="angle,yaw,rate,thrust_dev",
                    help="--sampled: where the sector bounds hold [rad, rad, rad/s, N of total thrust deviation] "
                         "(default 0.1,0.1,0.5 and 17 %% of m g)")
+    p.add_argument("--remainder-norm", choices=("si", "z_scale"), default="si",
+                   help="--sampled: norm of the Groenwall remainder bound: the SI 2-norm, or the 2-norm in the "
+                        "SDP's z_scale units (does not mix m, rad and N; both sound) (default: %(default)s)")
+    p.add_argument("--rate-room", type=float, metavar="FRACTION",
+                   help="--sampled: shape the level set inside this share of the region's rate bound and keep "
+                        "the rotor and command torques small enough for one period's drift to fit the rest "
+                        "(default: the set inside 90 %% of the angle and rate bounds, torques not shaped)")
     p.add_argument("--gains-out", help="vehicle TOML written by --design-gains (default: vehicles/<name>-codesign.toml)")
     p.add_argument("--out", required=True, help="certificate JSON to write")
 

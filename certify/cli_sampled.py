@@ -30,6 +30,18 @@ def parse_region(text: str | None, vehicle: Vehicle) -> Region:
     return Region(*vals)
 
 
+def _options(args: argparse.Namespace) -> str:
+    """The certify options besides the weights that shape the certificate, as typed (for the source line)."""
+    out = ""
+    if args.region:
+        out += f" --region {args.region}"
+    if getattr(args, "remainder_norm", "si") != "si":
+        out += f" --remainder-norm {args.remainder_norm}"
+    if getattr(args, "rate_room", None) is not None:
+        out += f" --rate-room {args.rate_room:g}"
+    return out
+
+
 def run_sampled(args: argparse.Namespace, vehicle: Vehicle) -> int:
     from .design import write_codesigned_vehicle
 
@@ -37,6 +49,9 @@ def run_sampled(args: argparse.Namespace, vehicle: Vehicle) -> int:
     try:
         region = parse_region(args.region, vehicle)
         weights = parse_weights(args.lqr_weights) if args.lqr_weights else None
+        rate_room = getattr(args, "rate_room", None)
+        if rate_room is not None and not 0.0 < rate_room < 1.0:
+            raise ValueError(f"--rate-room must be in (0, 1), found {rate_room:g}")
     except ValueError as e:
         print(f"rossgc certify: {e}", file=sys.stderr)
         return 2
@@ -45,12 +60,13 @@ def run_sampled(args: argparse.Namespace, vehicle: Vehicle) -> int:
         K, Ki = dlqi_gain(model, weights, vehicle.control_period_s)
         src = (f"discrete LQ{'I' if Ki is not None else 'R'} at {vehicle.control_period_s:g} s, weights "
                f"(q_pos, q_ang, q_vel, q_rate, r_T, r_tau{', q_int' if Ki is not None else ''}) = {list(weights)}, "
-               "rossgc certify --sampled")
+               "rossgc certify --sampled" + _options(args))
         out_toml = Path(args.gains_out or Path(args.vehicle).with_name(f"{vehicle.name}-lqi.toml"))
     else:
         K = nominal_gain(vehicle)
         Ki = None if vehicle.integral_gain is None else np.array(vehicle.integral_gain)
-    out = certify_sampled(vehicle, K, Ki, region, progress=lambda m: print(m, file=sys.stderr))
+    out = certify_sampled(vehicle, K, Ki, region, progress=lambda m: print(m, file=sys.stderr),
+                          remainder_norm=getattr(args, "remainder_norm", "si"), rate_room=rate_room)
     if out.refused:
         print(f"rossgc certify: {out.refused}; nothing written", file=sys.stderr)
         return 1

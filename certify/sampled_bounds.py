@@ -49,15 +49,25 @@ def deviation_bound(bounds: SectorBounds) -> np.ndarray:
     return R
 
 
-def remainder_bound(lifted: Lifted, radius: np.ndarray) -> tuple[float, float]:
-    """(eps_s, eps_T): ||r|| <= eps_s ||s(0)|| + eps_T (||T(0)|| + ||v||) over one period.
+def remainder_bound(lifted: Lifted, radius: np.ndarray, scale: np.ndarray | None = None) -> tuple[float, float]:
+    """(eps_s, eps_T): ||r||_D <= eps_s ||s(0)||_D + eps_T (||T(0)||_D + ||v||_D) over one period.
 
-    Groenwall on s_dot = A_ss s + A_sT T + Delta (s; T), ||Delta||_2 <= gamma = ||radius||_2 and
+    The norms are weighted: ||x||_D = ||diag(scale)^-1 x||_2 with ``scale`` (16,) > 0 on [s; T]
+    (None: all ones, the SI 2-norm). Groenwall holds in any such norm; in it the matrices are
+    A~ = D^-1 A D, so a unit-balanced D (the z_scale of the SDP) avoids mixing m, rad and N.
+
+    Groenwall on s_dot = A_ss s + A_sT T + Delta (s; T), ||Delta||_D <= gamma = ||D^-1 radius D||_2 and
     ||T(t)|| <= ||T(0)|| + ||v||: with a = ||A_ss|| + gamma, b = ||A_sT|| + gamma, E = e^{a h} - 1,
     ||s(t)|| <= e^{a t} ||s0|| + (E / a) b m_T and ||s(t) - s0|| <= E (||s0|| + b m_T / a);
     r = int (e^{A_ss (h - t)} - I) Delta xi dt + int Delta_s (s(t) - s0) dt."""
     h = lifted.timing.period_s
-    Ass, AsT = lifted.A_c[:N, :N], lifted.A_c[:N, N:]
+    d = np.ones(N + NU) if scale is None else np.asarray(scale, float)
+    if d.shape != (N + NU,) or not np.all(np.isfinite(d)) or np.any(d <= 0):
+        raise ValueError(f"remainder_bound: scale must be {N + NU} finite numbers > 0")
+    Dm = d[:N, None] ** -1 * np.ones((1, N + NU)) * d[None, :]  # entry (i, j) of D^-1 X D
+    radius = np.abs(radius) * Dm[:, :]
+    Ac = lifted.A_c[:N] * Dm
+    Ass, AsT = Ac[:, :N], Ac[:, N:]
     g = float(np.linalg.norm(radius, 2))
     gs = float(np.linalg.norm(radius[:, :N], 2))
     nA = float(np.linalg.norm(Ass, 2))

@@ -45,6 +45,7 @@ class SampledProblem:
     eps_s: float
     eps_T: float
     kappa: float = KAPPA
+    r_weight: np.ndarray | None = None  # (12,): the QC bounds sum_i r_weight_i r_i^2 (None: all ones)
 
     @property
     def nz(self) -> int:
@@ -85,7 +86,7 @@ class SampledProblem:
         Eu[:, nz:nz + NU] = np.eye(NU)
         R = np.zeros((dim, dim))
         R[:k, :k] = self.rem
-        R[k + ne:, k + ne:] -= np.eye(N)
+        R[k + ne:, k + ne:] -= np.diag(np.ones(N) if self.r_weight is None else self.r_weight)
         return ent + [R], self.L ** 2 * Es.T @ Es - Eu.T @ Eu
 
 
@@ -94,8 +95,11 @@ def _typical(z_scale: np.ndarray, L: float) -> np.ndarray:
     return np.r_[z_scale, np.full(NU, max(L, 1e-3) * np.linalg.norm(z_scale[:N]))]
 
 
+REMAINDER_NORMS = ("si", "z_scale")
+
+
 def build_problem(lifted: Lifted, bounds: SectorBounds, L: float, z_scale: np.ndarray,
-                  kappa: float = KAPPA) -> SampledProblem:
+                  kappa: float = KAPPA, remainder_norm: str = "si") -> SampledProblem:
     """The QC data of the lifted loop from structured bounds (12, 16) with channels: one omega_i
     per uncertain state row (the first-order deviation of that row over the period), and the
     remainder vector r.
@@ -107,7 +111,9 @@ def build_problem(lifted: Lifted, bounds: SectorBounds, L: float, z_scale: np.nd
       v whose weights average (c_a, c_b) over the period: (h c_a sr)^2 (c . T(0))^2 and the same for v;
     Then |omega_i|^2 <= (sum_j t_j) sum_j Q_j / t_j for any t_j > 0; t_j = the size of part j at
     z_scale (only the tightness depends on it). The remainder: ||r|| <= eps_s |s| + eps_T (|T| + |v|)
-    (:func:`certify.sampled_bounds.remainder_bound`), squared by Cauchy-Schwarz into R."""
+    (:func:`certify.sampled_bounds.remainder_bound`), squared by Cauchy-Schwarz into R; the norms are
+    the SI 2-norm (remainder_norm "si") or the 2-norm in z_scale units ("z_scale": ||x / z_scale||,
+    which does not mix m, rad and N; sound for any positive scale, like a multiplier)."""
     h = lifted.timing.period_s
     ca, cb = lifted.timing.lag_weights
     rad = 0.5 * (bounds.hi - bounds.lo)
@@ -135,15 +141,19 @@ def build_problem(lifted: Lifted, bounds: SectorBounds, L: float, z_scale: np.nd
         for src, w in ((cT, ca), (cv, cb)):
             if np.any(src):
                 parts[ch.row].append((h * w * sr) ** 2 * np.outer(src, src))
-    eps_s, eps_T = remainder_bound(lifted, deviation_bound(bounds))
+    if remainder_norm not in REMAINDER_NORMS:
+        raise ValueError(f"remainder_norm must be one of {REMAINDER_NORMS}, found {remainder_norm!r}")
+    d = np.ones(N + NU) if remainder_norm == "si" else np.asarray(z_scale, float)[:N + NU]
+    eps_s, eps_T = remainder_bound(lifted, deviation_bound(bounds), None if remainder_norm == "si" else d)
     # the thrust columns' rounding width is first order but tiny: |int delta_T T dt| <= h |rad_T| (|T0| + |v|)
-    eps_T += h * float(np.linalg.norm(rad[:, N:], 2))
+    eps_T += h * float(np.linalg.norm(rad[:, N:] * d[N:] / d[:N, None], 2))
     Es = np.zeros((N, dim_src))
-    Es[:, :N] = np.eye(N)
+    Es[:, :N] = np.diag(1.0 / d[:N])
     ET = np.zeros((NU, dim_src))
-    ET[:, lifted.sl("T")] = np.eye(NU)
+    ET[:, lifted.sl("T")] = np.diag(1.0 / d[N:])
+    EV = lifted.V / d[N:, None]
     kr = eps_s + 2 * eps_T
-    rem = kr * (eps_s * Es.T @ Es + eps_T * (ET.T @ ET + lifted.V.T @ lifted.V))
+    rem = kr * (eps_s * Es.T @ Es + eps_T * (ET.T @ ET + EV.T @ EV))
     typ = _typical(z_scale, L)
     forms, rows = [], []
     for i in range(N):
@@ -154,7 +164,8 @@ def build_problem(lifted: Lifted, bounds: SectorBounds, L: float, z_scale: np.nd
         t = np.maximum(t, 1e-6 * t.max())  # any t_j > 0 is sound
         forms.append(t.sum() * sum(Q / tj for Q, tj in zip(qs, t)))
         rows.append(i)
-    return SampledProblem(lifted, float(L), np.array(rows, dtype=int), np.array(forms), rem, eps_s, eps_T, kappa)
+    return SampledProblem(lifted, float(L), np.array(rows, dtype=int), np.array(forms), rem, eps_s, eps_T, kappa,
+                          None if remainder_norm == "si" else d[:N] ** -2.0)
 
 
 def decrease_matrix(prob: SampledProblem, P, lam, gamma) -> np.ndarray:
@@ -204,7 +215,8 @@ def zeta_scales(prob: SampledProblem, z_scale: np.ndarray) -> np.ndarray:
     t2 = typ ** 2  # independent coordinates of typical size: E[form] = sum_j typ_j^2 form_jj
     om = np.sqrt(np.maximum(np.einsum("j,ejj->e", t2, prob.forms), 0.0))
     r = np.sqrt(max(t2 @ np.diag(prob.rem), 0.0) / N)
-    scales = np.r_[om, np.full(N, r)]
+    r = np.full(N, r) if prob.r_weight is None else r / np.sqrt(prob.r_weight)  # the QC bounds sum_i w_i r_i^2
+    scales = np.r_[om, r]
     scales = np.maximum(scales, 1e-6 * max(scales.max(), 1e-300))
     return np.r_[typ, scales]
 

@@ -18,7 +18,7 @@ from .sampled_bounds import centres, jacobian_bounds
 from .sampled_lmi import (SampledResult, build_problem, region_functionals, region_matrix, sampled_level,
                           solve_margin, solve_sampled)
 
-__all__ = ["Region", "SampledOutcome", "certify_sampled", "drift_bound", "motor_margin", "z_scale"]
+__all__ = ["Region", "SampledOutcome", "certify_sampled", "drift_bound", "motor_margin", "torque_functionals", "z_scale"]
 
 N, NU = N_STATE, N_INPUT
 SHAPE_WEIGHTS = np.r_[[10.0] * 3, [1.0] * 3, [10.0] * 3, [1.0] * 3]  # position and velocity first
@@ -44,6 +44,28 @@ def motor_margin(model: QuadModel) -> np.ndarray:
     """(4,) per motor: the thrust deviation from hover [N] that keeps it inside its limits both ways."""
     v = model.vehicle
     return np.minimum(v.max_thrust_N - model.hover_thrust, model.hover_thrust - v.min_thrust_N)
+
+
+def torque_functionals(model: QuadModel, lif: Lifted, region: Region, rate_room: float):
+    """(a (6, nz), b (6,)): what the level set must keep to leave (1 - rate_room) of the rate bound for
+    one period's drift (:func:`drift_bound`): the torque M_k T of the rotor thrusts and M_k of the held
+    command, k = roll, pitch, yaw, within (1 - rate_room) R - h gyro_k over h (1 + alpha) / I_k. For the
+    shaping step only (the level set is then sized by :func:`certify.sampled_lmi.sampled_level` with the
+    full drift bound)."""
+    v = model.vehicle
+    h, R = lif.timing.period_s, region.rate_rad_s
+    I = v.inertia
+    amax = 1.0 + max(abs(a) for a in (*v.alpha_lower, *v.alpha_upper))
+    gyro = np.array([abs(I[1] - I[2]) / I[0], abs(I[2] - I[0]) / I[1], abs(I[0] - I[1]) / I[2]]) * R * R
+    held = lif.V[:, :lif.nz]
+    A, b = [], []
+    for k in (1, 2, 3):
+        room = max((1.0 - rate_room) * R - h * gyro[k - 1], 1e-3 * R) * I[k - 1] / (h * amax)
+        aT = np.zeros(lif.nz)
+        aT[lif.sl("T")] = model.M[k]
+        A += [aT, model.M[k] @ held]
+        b += [room, room]
+    return np.array(A), np.array(b)
 
 
 def drift_bound(model: QuadModel, lif: Lifted, P: np.ndarray, region: Region, L: float):
@@ -101,10 +123,16 @@ def z_scale(lif: Lifted, region: Region, model: QuadModel) -> np.ndarray:
 
 
 def certify_sampled(vehicle: Vehicle, K: np.ndarray, Ki: np.ndarray | None, region: Region, L_max: float = 2.0,
-                    L_min: float = 0.01, iters: int = 6, progress=None) -> SampledOutcome:
+                    L_min: float = 0.01, iters: int = 6, progress=None, remainder_norm: str = "si",
+                    rate_room: float | None = None) -> SampledOutcome:
     """The largest L whose one-period decrease LMI is feasible (bisection in log L on [L_min, L_max],
     :func:`certify.sampled_lmi.solve_margin`), then the level set: shaped for size at that L (or at
-    0.7, 0.5, 0.35 of it when the shaped solve fails), else the margin solve's own P."""
+    0.7, 0.5, 0.35 of it when the shaped solve fails), else the margin solve's own P. remainder_norm:
+    the norm of the Groenwall remainder (:func:`certify.sampled_lmi.build_problem`). rate_room: None shapes
+    the set inside DRIFT_ROOM of the angle and rate bounds; a number in (0, 1) shapes it inside that
+    share of the rate bound and keeps the torques of the rotor thrusts and held commands small enough
+    for one period's drift to fit the rest (:func:`torque_functionals`; a vehicle with a large angular
+    authority per newton needs it). Either way the level set is then sized with the full drift bound."""
     model = QuadModel.from_vehicle(vehicle)
     timing = timing_of(vehicle)
     say = progress or (lambda m: None)
@@ -127,19 +155,22 @@ def certify_sampled(vehicle: Vehicle, K: np.ndarray, Ki: np.ndarray | None, regi
                                              region.thrust_dev_N, model)
     mm = motor_margin(model)
 
+    def problem(L):
+        return build_problem(lif, b, L, zs, remainder_norm=remainder_norm)
+
     def record(step, L, res):
         out.history.append({"step": step, "L": float(L), "feasible": res.feasible, "solve_s": res.solve_s})
         say(f"L={L:.4g} {step}: {'feasible' if res.feasible else 'infeasible'} ({res.solve_s:.1f} s)")
         return res
 
-    margin_res = record("decrease", L_min, solve_margin(build_problem(lif, b, L_min, zs), zs))
+    margin_res = record("decrease", L_min, solve_margin(problem(L_min), zs))
     if not margin_res.feasible:
         out.refused = f"the one-period decrease LMI is infeasible at L = {L_min:g} on the region {region.as_dict()}"
         return out
     lo, hi = L_min, L_max
     for _ in range(iters):
         mid = float(np.sqrt(lo * hi))
-        r = record("decrease", mid, solve_margin(build_problem(lif, b, mid, zs), zs))
+        r = record("decrease", mid, solve_margin(problem(mid), zs))
         if r.feasible:
             lo, margin_res = mid, r
         else:
@@ -147,11 +178,19 @@ def certify_sampled(vehicle: Vehicle, K: np.ndarray, Ki: np.ndarray | None, regi
     out.L_margin = lo
     shrink = np.ones(len(b_reg))
     shrink[:6] = DRIFT_ROOM
+    A_shape = A_reg
+    if rate_room is not None:
+        if not 0.0 < rate_room < 1.0:
+            raise ValueError(f"rate_room must be in (0, 1), found {rate_room!r}")
+        shrink[3:6] = rate_room
+        A_t, b_t = torque_functionals(model, lif, region, rate_room)
+        A_shape = np.r_[A_reg, A_t]
     candidates = []
     for k in (1.0, 0.7, 0.5, 0.35):
         L = lo * k
-        r = record("shaped", L, solve_sampled(build_problem(lif, b, L, zs),
-                                              region_matrix(lif, A_reg, b_reg * shrink, mm, L), zs,
+        b_shape = b_reg * shrink if rate_room is None else np.r_[b_reg * shrink, b_t]
+        r = record("shaped", L, solve_sampled(problem(L),
+                                              region_matrix(lif, A_shape, b_shape, mm, L), zs,
                                               weights=SHAPE_WEIGHTS))
         if r.feasible:
             candidates.append((L, r, "shaped"))
@@ -198,7 +237,8 @@ def certificate_from_outcome(vehicle: Vehicle, K, Ki, out: SampledOutcome):
         "channels": [{"kind": ch.kind, "row": ch.row, "c": ch.c.tolist(), "lo": ch.lo, "hi": ch.hi}
                      for ch in out.bounds.channels],
         "multipliers": {"lambda": r.lam.tolist(), "gamma": r.gamma},
-        "remainder": {"eps_s": prob.eps_s, "eps_T": prob.eps_T}, "kappa": prob.kappa,
+        "remainder": {"eps_s": prob.eps_s, "eps_T": prob.eps_T,
+                      "norm": "si" if prob.r_weight is None else "z_scale"}, "kappa": prob.kappa,
         "z_scale": z_scale(out.lifted, out.region, QuadModel.from_vehicle(vehicle)).tolist(),
         "lmi_max_eig_scaled": r.max_eig, "lmi_margin_scaled": r.margin,
         "level_info": out.level_info, "L_decrease_feasible": out.L_margin,

@@ -27,13 +27,19 @@ def _forged(tmp_path, edit):
     return load_sampled_certificate(p)
 
 
-def test_shipped_sampled_certificate_passes_and_states_its_timing():
-    cert = load_sampled_certificate(SHIPPED)
+@pytest.mark.parametrize("cert_name, vehicle_name, motor_tau_s", [("iris-sampled.json", "iris-lqi.toml", 0.02),
+                                                                   ("jmavsim-quad-sampled.json", "jmavsim-quad-lqi.toml",
+                                                                    0.005)])
+def test_shipped_sampled_certificate_passes_and_states_its_timing(cert_name, vehicle_name, motor_tau_s, capsys):
+    path = DATA_ROOT / "certificates" / cert_name
+    cert = load_sampled_certificate(path)
     assert cert.verified and cert.integral_gain is not None
-    assert cert.timing == {"period_s": 0.004, "delay_periods": 2, "motor_tau_s": 0.02}
-    rep = check_sampled_certificate(cert, n_samples=N, vehicle=load_vehicle(DATA_ROOT / "vehicles" / "iris-lqi.toml"))
+    assert cert.timing == {"period_s": 0.004, "delay_periods": 2, "motor_tau_s": motor_tau_s}
+    rep = check_sampled_certificate(cert, n_samples=N, vehicle=load_vehicle(DATA_ROOT / "vehicles" / vehicle_name))
     assert rep.passed, rep.summary()
     assert "zero-order hold" in cert.assumptions and "thrust_deviation" in cert.assumptions
+    assert main(["check", str(path), "--samples", str(N)]) == 0  # what `rossgc check` says of the shipped file
+    assert "VERDICT: PASS" in capsys.readouterr().out
 
 
 def test_raising_L_with_the_same_P_is_refused(tmp_path):
@@ -119,3 +125,33 @@ def test_service_loads_a_sampled_certificate_and_refuses_a_timing_mismatch(tmp_p
         load_setup(veh, p, None)
     with pytest.raises(StartupError, match="another vehicle file"):  # the gains of another file
         load_setup(DATA_ROOT / "vehicles" / "iris.toml", SHIPPED, None)
+
+
+def test_remainder_norm_in_unit_scales_is_the_si_one_and_unknown_norms_are_refused(vehicle):
+    """The z_scale-weighted Groenwall remainder with all scales 1 is the SI one (same eps, same QC),
+    and the weighted bound is what a certificate made with it states (its checker re-derives it)."""
+    from certify.sampled import lift, timing_of
+    from certify.sampled_bounds import centres, deviation_bound, jacobian_bounds, remainder_bound
+    from certify.sampled_lmi import build_problem
+
+    m = QuadModel.from_vehicle(vehicle)
+    K, Ki = dlqi_gain(m, (10, 10, 3, 1, 0.1, 10, 1), vehicle.control_period_s)
+    b = jacobian_bounds(m, 0.1, 0.1, 0.5, 2.5, vehicle.alpha_lower, vehicle.alpha_upper)
+    lif = lift(m, K, Ki, timing_of(vehicle), centres(b))
+    ones = np.ones(lif.nz)
+    si = build_problem(lif, b, 0.1, ones)
+    zs = build_problem(lif, b, 0.1, ones, remainder_norm="z_scale")
+    assert np.allclose((si.eps_s, si.eps_T), (zs.eps_s, zs.eps_T), rtol=1e-12)
+    assert np.allclose(si.rem, zs.rem, rtol=1e-12) and np.allclose(zs.r_weight, 1.0)
+    assert remainder_bound(lif, deviation_bound(b)) == remainder_bound(lif, deviation_bound(b), np.ones(16))
+    with pytest.raises(ValueError, match="remainder_norm"):
+        build_problem(lif, b, 0.1, ones, remainder_norm="linf")
+    with pytest.raises(ValueError, match="scale"):
+        remainder_bound(lif, deviation_bound(b), -np.ones(16))
+
+
+def test_a_forged_remainder_norm_is_refused(tmp_path):
+    """A certificate cannot name a remainder norm the library does not derive."""
+    rep = check_sampled_certificate(_forged(tmp_path, lambda d: d["remainder"].update(norm="none")),
+                                    n_samples=N)
+    assert not rep.items["decrease_negative_definite"]["passed"]

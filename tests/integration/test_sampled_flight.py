@@ -1,7 +1,8 @@
-"""The LQI gain of the schema-2 certificate flown by the service through the built-in SITL with the
-vehicle's actuation delay (2 periods) and motor lag, lockstep (sensor time, not wall time): hover
-holds, no motor at a limit, V of the lifted state stays under the level, and integral action
-removes the altitude offset of a plant 10 % heavier than the vehicle file."""
+"""The LQI gains of the shipped schema-2 certificates (the Iris, jMAVSim's default quad) flown by the
+service with their policies through the built-in SITL with the vehicle's actuation delay (2 periods)
+and motor lag, lockstep (sensor time, not wall time): hover holds, no motor at a limit, V of the
+lifted state stays under the level with PD+NN engaged, and integral action removes the altitude
+offset of a plant 10 % heavier than the vehicle file."""
 import dataclasses
 import math
 
@@ -17,8 +18,11 @@ from sim.plant import AlphaSpec
 from sim.profile import IDEAL
 from sim.px4_sim import Px4Sim
 
-VEH = DATA_ROOT / "vehicles" / "iris-lqi.toml"
-CERT = DATA_ROOT / "certificates" / "iris-sampled.json"
+# (vehicle, schema-2 certificate, policy scaled into its L)
+SHIPPED = {
+    "iris": ("iris-lqi.toml", "iris-sampled.json", "iris-lqi.npz"),
+    "jmavsim-quad": ("jmavsim-quad-lqi.toml", "jmavsim-quad-sampled.json", "jmavsim-quad-lqi.npz"),
+}
 DELAYED = dataclasses.replace(IDEAL, actuation_delay_periods=None)  # the vehicle file's 2 periods
 
 
@@ -45,9 +49,10 @@ def _hover(setup, seconds, mass_scale=1.0, altitude=2.0):
     return h, np.array([r.truth for r in h]), stack.loop.monitor.level
 
 
-@pytest.fixture(scope="module")
-def setup():
-    return load_setup(VEH, CERT, None)
+@pytest.fixture(scope="module", params=sorted(SHIPPED))
+def setup(request):
+    veh, cert, policy = SHIPPED[request.param]
+    return load_setup(DATA_ROOT / "vehicles" / veh, DATA_ROOT / "certificates" / cert, DATA_ROOT / "policies" / policy)
 
 
 def test_lqi_hovers_with_two_periods_of_delay(setup):
@@ -55,6 +60,7 @@ def test_lqi_hovers_with_two_periods_of_delay(setup):
     err = np.linalg.norm(truth[:, :3] - [0, 0, 2.0], axis=1)
     assert np.sqrt(np.mean(err ** 2)) < 0.05
     assert not any(r.control.saturated for r in h)
+    assert np.mean([r.decision.use_nn for r in h]) >= 0.99  # PD+NN engaged
     assert np.mean([r.V <= level for r in h]) >= 0.99  # V of the lifted state (delay line, thrusts, iota)
 
 
