@@ -406,18 +406,25 @@ _FENCE_REARM_S = 1.0  # back inside the geofence this long re-arms its breach ac
 _FENCE_SAYS = {"warning": "", "hold": "; holding", "return": "; RTL", "land": "; landing"}  # the breach's event
 
 
+_SEPTIC_PEAK_ACC = 7.5132  # peak acceleration of the 7th-order rest-to-rest polynomial, x distance / duration^2
+
+
 def _move(start_m, points_m, t0: float, speed: float, min_s: float, yaw: float, seqs=(),
-          climb: float = np.inf, descent: float = np.inf, stops: bool = False, hold_s: float = 0.0) -> _Move:
+          climb: float = np.inf, descent: float = np.inf, stops: bool = False, hold_s: float = 0.0,
+          acc: float = np.inf) -> _Move:
     """Rest-to-rest min-snap move through ``points_m``; each segment lasts long enough that a
-    7th-order rest-to-rest polynomial peaks at ``speed`` (peak = 35/16 * distance / duration) and its
-    vertical part at ``climb`` up / ``descent`` down [m/s] (exact for rest-to-rest segments).
+    7th-order rest-to-rest polynomial peaks at ``speed`` (peak = 35/16 * distance / duration), its
+    vertical part at ``climb`` up / ``descent`` down [m/s] and its acceleration at ``acc`` [m/s^2]
+    (exact for rest-to-rest segments: a short move at a high speed would otherwise tilt beyond
+    MPC_TILTMAX_AIR).
     ``stops``: at rest at every point (one rest-to-rest polynomial per segment, PX4's RTL legs), else
     passing through them; ``hold_s`` [s]: at rest at the last point this long before the move ends."""
     pts = np.vstack([np.asarray(start_m, float)[None], np.asarray(points_m, float)])
     seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     dz = np.diff(pts[:, 2])
     dur = np.maximum.reduce([35.0 / 16.0 * seg / speed, 35.0 / 16.0 * np.maximum(dz, 0.0) / climb,
-                             35.0 / 16.0 * np.maximum(-dz, 0.0) / descent, np.full(len(seg), min_s)])
+                             35.0 / 16.0 * np.maximum(-dz, 0.0) / descent, np.sqrt(_SEPTIC_PEAK_ACC * seg / acc),
+                             np.full(len(seg), min_s)])
     times = t0 + np.concatenate([[0.0], np.cumsum(dur)])
     if stops or hold_s > 0.0:
         legs = [min_snap(pts[k:k + 2], times[k:k + 2]).coeffs for k in range(len(seg))] if stops \
@@ -1078,12 +1085,14 @@ class Commander:
 
     def _start_move(self, t, points, yaw, after: str, start=None, seqs=(), speed=None, stops=False, hold_s=0.0):
         """Move from the current reference point (or ``start``) through ``points``, at ``speed`` (default
-        MPC_XY_CRUISE), at most MPC_XY_VEL_MAX, climbing / descending at most MPC_Z_VEL_MAX_UP / _DN."""
+        MPC_XY_CRUISE), at most MPC_XY_VEL_MAX, climbing / descending at most MPC_Z_VEL_MAX_UP / _DN,
+        accelerating at most as the setpoint shaper (MPC_ACC_HOR, g tan MPC_TILTMAX_AIR)."""
         c = self.config
         if start is None:
             start = self._current_ref_pos(t)
         self._move = _move(start, points, t, min(speed or c.cruise_speed_m_s, c.max_speed_m_s), c.min_move_s,
-                           yaw, seqs, climb=c.max_climb_m_s, descent=c.max_descent_m_s, stops=stops, hold_s=hold_s)
+                           yaw, seqs, climb=c.max_climb_m_s, descent=c.max_descent_m_s, stops=stops, hold_s=hold_s,
+                           acc=c.shaper_limits().acc_xy_m_s2)
         self._after_move = after
 
     def _current_ref_pos(self, t) -> np.ndarray:

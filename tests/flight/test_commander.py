@@ -477,3 +477,18 @@ def test_a_paused_offboard_flight_resumes_offboard():
     for _ in range(int(3.0 / DT)):
         out = f.step(Setpoint((1.0, 0.0, 2.0)))
     assert out.mode == "OFFBOARD" and out.reference[0] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("distance_m", [0.5, 2.0, 6.0])
+def test_a_goto_at_a_high_cruise_speed_keeps_to_the_acceleration_limit(distance_m):
+    """A short goto at MPC_XY_CRUISE 5 m/s: the speed alone would give it 0.88 s (2 m) and a 19 m/s^2
+    peak (63 deg of tilt); it is stretched to MPC_ACC_HOR (3 m/s^2), the setpoint shaper's limit."""
+    f = Flight(CommanderConfig(cruise_speed_m_s=5.0))
+    f.airborne(2.0, 8.0)
+    assert f.verdict(Goto((distance_m, 0.0, 2.0))).accepted
+    ref = np.array([o.reference for o in f.fly(max(4.0, distance_m))])
+    acc = np.diff(ref[:, 6], axis=0) / DT
+    limit = CommanderConfig().acc_hor_m_s2
+    assert limit * 0.9 < np.abs(acc).max() <= limit * 1.01  # at the limit, not far below it
+    assert abs(ref[-1, 0] - distance_m) < 1e-6
+    assert np.abs(ref[:, 6]).max() <= 5.0 + 1e-9
