@@ -12,7 +12,9 @@ at hover z_{k+1} = A z_k + B u_NN,k with the exact zero-order-hold discretisatio
 s_dot = A0 s + B0 T, T_dot = (v - T) / tau. Its spectral radius (:func:`spectral_radius`) is the
 linear sampled-data check: >= 1 means the loop cannot hold hover with that timing, whatever a
 continuous-time certificate says; :func:`worst_linear_nn` searches u_NN = G s, ||G||_2 = L, for
-the worst one.
+the worst one; :func:`small_gain_limit` is 1 / ||(zI - A)^-1 B||_inf from u_NN to s, the largest L any
+certificate of the schema-2 form (one quadratic V, the l2 NN constraint |u_NN| <= L |s|) can reach
+for that gain, even without alpha, sector bounds or remainder (the discrete bounded-real lemma).
 """
 from __future__ import annotations
 
@@ -25,7 +27,8 @@ from rossgc_mav.core.model import QuadModel
 from rossgc_mav.core.vehicle import INTEGRATED, N_INPUT, N_STATE
 
 
-__all__ = ["INTEGRATED", "Lifted", "Timing", "lift", "spectral_radius", "timing_of", "worst_linear_nn", "zoh"]
+__all__ = ["INTEGRATED", "Lifted", "Timing", "lift", "small_gain_limit", "spectral_radius", "timing_of",
+           "worst_linear_nn", "zoh"]
 
 N, NU = N_STATE, N_INPUT
 WIDTH_TOL = 1e-12
@@ -205,3 +208,26 @@ def worst_linear_nn(model: QuadModel, K, Ki, timing: Timing, L: float, restarts:
         if val > best[0]:
             best = (val, G.copy())
     return best
+
+
+def small_gain_limit(model: QuadModel, K, Ki, timing: Timing, n_grid: int = 800) -> tuple[float, float]:
+    """(1 / peak gain, frequency of the peak [rad per period]) of the lifted hover loop from u_NN [N]
+    to s [SI]: max over the unit circle of sigma_max(E (e^{jw} I - A)^-1 B), on a log grid refined
+    around its peak. With a quadratic V and |u_NN| <= L |s| the one-period decrease at the centre
+    alone needs L below this (bounded-real lemma: the S-procedure with one constraint is lossless),
+    so no schema-2 certificate of this gain can exceed it. 0 when the loop is unstable."""
+    lif = lift(model, K, Ki, timing)
+    if np.abs(np.linalg.eigvals(lif.A)).max() >= 1.0:
+        return 0.0, 0.0
+    E, I = np.eye(N, lif.nz), np.eye(lif.nz)
+
+    def gain(w: float) -> float:
+        return float(np.linalg.svd(E @ np.linalg.solve(np.exp(1j * w) * I - lif.A, lif.B), compute_uv=False)[0])
+
+    ws = np.logspace(-6, np.log10(np.pi), n_grid)
+    g = np.array([gain(w) for w in ws])
+    k = int(np.argmax(g))
+    fine = np.linspace(ws[max(k - 1, 0)], ws[min(k + 1, n_grid - 1)], 201)
+    gf = np.array([gain(w) for w in fine])
+    j = int(np.argmax(gf))
+    return 1.0 / float(gf[j]), float(fine[j])

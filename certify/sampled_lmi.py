@@ -252,12 +252,23 @@ def _result(prob, problem, Pt, q, sz, sg, dt) -> SampledResult:
     return SampledResult(bool(ok), str(problem.status), Pv, lv, gv, max_eig, margin, dt, prob)
 
 
+# Clarabel settings tried in turn until one solves: on this SDP Clarabel sometimes stops with a numerical
+# error at its first iteration under one setting and solves under another (1e-7 tolerances, then its
+# defaults, then more static regularisation). Every answer is re-verified in numpy (and by the checker's
+# Cholesky), so which setting solved changes no claim.
+_SOLVER_TRIES = ({"tol_feas": 1e-7, "tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7}, {},
+                 {"static_regularization_constant": 1e-7, "max_iter": 400})
+
+
 def _run(problem) -> float:
     t0 = time.perf_counter()
-    try:  # 1e-7 tolerances: the answer is re-verified in numpy (and by the checker's Cholesky) anyway
-        problem.solve(solver=cp.CLARABEL, tol_feas=1e-7, tol_gap_abs=1e-7, tol_gap_rel=1e-7)
-    except cp.error.SolverError:
-        pass  # status stays unsolved; the result reports it infeasible
+    for settings in _SOLVER_TRIES:
+        try:
+            problem.solve(solver=cp.CLARABEL, **settings)
+        except cp.error.SolverError:
+            continue  # status stays unsolved ("solver failed" in the result) unless a later try solves
+        if problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE, cp.INFEASIBLE):
+            break
     return time.perf_counter() - t0
 
 
@@ -346,7 +357,7 @@ def sampled_level(lifted: Lifted, P: np.ndarray, L: float, A_reg, b_reg, names, 
         for _ in range(60):
             mid = 0.5 * (lo + hi)
             lo, hi = (mid, hi) if fits(mid) else (lo, mid)
-    c = lo
+    c = lo * (1 - 1e-9)  # strictly inside: a set sized onto a bound fails the checker's re-computation by round-off
     slack = b_reg - (np.sqrt(c) * reach_a + drift(c))
     which = names[int(np.argmin(slack / b_reg))]
     binding = ("motor limits (command)" if c >= c_mot * (1 - 1e-9) else which)

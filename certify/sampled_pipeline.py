@@ -165,7 +165,9 @@ def certify_sampled(vehicle: Vehicle, K: np.ndarray, Ki: np.ndarray | None, regi
 
     margin_res = record("decrease", L_min, solve_margin(problem(L_min), zs))
     if not margin_res.feasible:
-        out.refused = f"the one-period decrease LMI is infeasible at L = {L_min:g} on the region {region.as_dict()}"
+        what = ("is infeasible" if margin_res.status in ("optimal", "optimal_inaccurate", "infeasible")
+                else f"could not be solved (Clarabel: {margin_res.status}, every setting tried)")
+        out.refused = f"the one-period decrease LMI {what} at L = {L_min:g} on the region {region.as_dict()}"
         return out
     lo, hi = L_min, L_max
     for _ in range(iters):
