@@ -2,7 +2,10 @@
 and the sampled-data certificate of a new vehicle file end to end (schema 2: design + search + check).
 
     python tools/bench_certify.py [--vehicle vehicles/iris-codesign.toml] [--repeat 3]
-        [--sampled-vehicle vehicles/iris.toml] [--lqr-weights 10,10,3,1,0.1,10,1] [--no-sampled]
+        [--sampled-vehicle vehicles/iris.toml] [--lqr-weights 10,10,3,1,0.1,10,1] [--region 0.1,0.1,0.8,6.0]
+        [--remainder-norm z_scale] [--rate-room 0.9] [--check-samples 100000] [--no-sampled]
+    (the sampled defaults: the shipped iris-sampled.json's command; jMAVSim's quad: --sampled-vehicle
+    vehicles/jmavsim-quad.toml --lqr-weights 10,10,3,1,0.1,30,1 --region 0.1,0.1,1.0,3.5 --rate-room 0.5)
 """
 from __future__ import annotations
 
@@ -36,7 +39,10 @@ def main() -> None:
     ap.add_argument("--L", type=float, default=1.3)
     ap.add_argument("--sampled-vehicle", default=str(VEHICLES / "iris.toml"))
     ap.add_argument("--lqr-weights", default="10,10,3,1,0.1,10,1")
-    ap.add_argument("--region", default="0.1,0.1,0.5,2.5")
+    ap.add_argument("--region", default="0.1,0.1,0.8,6.0")
+    ap.add_argument("--remainder-norm", default="z_scale", choices=("si", "z_scale"))
+    ap.add_argument("--rate-room", type=float, default=0.9)
+    ap.add_argument("--check-samples", type=int, default=100_000, help="as rossgc certify checks")
     ap.add_argument("--no-sampled", action="store_true")
     args = ap.parse_args()
     v = load_vehicle(args.vehicle)
@@ -77,17 +83,18 @@ def _bench_sampled(args) -> None:
     v = load_vehicle(args.sampled_vehicle)
     t0 = time.perf_counter()
     K, Ki = dlqi_gain(QuadModel.from_vehicle(v), parse_weights(args.lqr_weights), v.control_period_s)
-    out = certify_sampled(v, K, Ki, parse_region(args.region, v))
+    out = certify_sampled(v, K, Ki, parse_region(args.region, v), remainder_norm=args.remainder_norm,
+                          rate_room=args.rate_room)
     t1 = time.perf_counter()
     if out.refused:
         print(f"| sampled-data certificate ({args.sampled_vehicle}) | {t1 - t0:.1f} s | - | refused: {out.refused} |")
         return
-    rep = check_sampled_certificate(certificate_from_outcome(v, K, Ki, out))
+    rep = check_sampled_certificate(certificate_from_outcome(v, K, Ki, out), n_samples=args.check_samples)
     t2 = time.perf_counter()
     ext = out.level_info["extent_s"]
     print(f"| sampled-data certificate, design + search ({args.sampled_vehicle}, {len(out.history)} solves) | "
           f"{t1 - t0:.1f} s | - | L = {out.L:.3g}, level set ±{min(ext[:3]):.3g} m, ±{min(ext[3:5]):.3g} rad |")
-    print(f"| its independent check (2e5 samples + ascent, 30-digit Cholesky) | {t2 - t1:.1f} s | - | "
+    print(f"| its independent check ({args.check_samples:.0e} samples + ascent, 30-digit Cholesky) | {t2 - t1:.1f} s | - | "
           f"{'PASS' if rep.passed else 'FAIL'} |")
 
 
