@@ -7,14 +7,15 @@ face decodes MAVLink into them); each command gets a :class:`Verdict` in the out
 Frames: every position is paper frame (world NWU, z up) [m], yaw psi [rad] about +z (NWU).
 The reference is the (12,) state order x y z phi theta psi vx vy vz p q r; positions and
 velocities come from minimum-snap moves (rossgc_mav.core.trajectory.min_snap) or, in missions, from
-straight legs with smooth speed ramps (below); velocities zeroed with ``velocity_feedforward=False``;
-angles other than yaw and body rates are 0 (no attitude feed-forward).
+straight legs with smooth speed ramps (rossgc_mav.flight.mission_runner); velocities zeroed with
+``velocity_feedforward=False``; angles other than yaw and body rates are 0 (no attitude feed-forward).
 
 Modes (PX4 names, the GCS face maps them to PX4 custom modes):
     HOLD      hold the position reference (PX4 AUTO.LOITER); the mode while disarmed
     TAKEOFF   climb to home + takeoff altitude, then HOLD           (AUTO.TAKEOFF)
     LAND      descend at land speed until disarmed                  (AUTO.LAND)
-    MISSION   fly the uploaded mission items (below), then HOLD     (AUTO.MISSION)
+    MISSION   fly the uploaded mission items, then HOLD             (AUTO.MISSION)
+              (rossgc_mav.flight.mission_runner: how they are flown)
     RTL       climb to RTL_RETURN_ALT, go above home, descend to    (AUTO.RTL)
               RTL_DESCEND_ALT, hover RTL_LAND_DELAY, then LAND
     OFFBOARD  track Setpoint commands; HOLD if they stop            (OFFBOARD)
@@ -33,22 +34,6 @@ The failsafe's commands come separately (``inputs.failsafe``, no verdicts): its 
 is) and :class:`Resume` flies it on from where the vehicle then is; a user command in between
 cancels the pause. A landing is never replaced: during LAND the failsafe's Pause, Hold and RTL
 are refused, and the descent goes on (PX4 does not leave a landing for a milder action).
-
-Missions (:class:`MissionUploaded` of mission item commands: MissionWaypoint, MissionTakeoff,
-MissionLand, MissionReturn, MissionLoiter, MissionDelay, MissionSpeed, MissionJump, MissionSetHome)
-are flown item by item, DO_JUMP loops unrolled (:func:`flatten_mission`). Positions are flown in
-stretches from rest to rest: straight legs cruising at the mission speed (MPC_XY_CRUISE until a
-MissionSpeed) between quintic speed ramps within MPC_ACC_HOR and MPC_JERK_AUTO, the corner at a
-fly-through waypoint blended inside the two legs within its acceptance radius; a stretch ends at a
-stop (a waypoint with a hold time, a takeoff, loiter or landing, or the last position before a
-delay, a return or the end), which counts once the vehicle is within the acceptance radius, then
-after its hold. Armed on the ground, a mission climbs vertically first (to its first position's
-altitude, at least 1 m; PX4: MIS_TAKEOFF_ALT). Every item is reported reached (``mission_reached_now``,
-the DO_* items too); a return item ends the mission and hands over to RTL (then LAND and the disarm),
-a landing item ends it at the touchdown. ``mission_state`` is PX4's MISSION_CURRENT state: NOT_STARTED,
-ACTIVE, PAUSED (another mode took over: MISSION goes on with the current item), COMPLETE (MISSION
-starts it again). The failsafe's Pause holds a mission, and Resume flies its current item again from
-where the vehicle is.
 
 Geofence (rossgc_mav.flight.geofence: the uploaded areas, :class:`FenceUploaded`, with GF_MAX_HOR_DIST and
 GF_MAX_VER_DIST): gotos outside it are refused, and so are the start of a mission with a position outside
@@ -70,12 +55,11 @@ from rossgc_mav.core.vehicle import N_STATE
 from rossgc_mav.flight.geofence import Geofence, breach_response
 from rossgc_mav.flight.land_detector import LandDetection
 from rossgc_mav.flight.messages import Estimate
-from rossgc_mav.flight.mission_items import (MAX_FLOWN_ITEMS, MISSION_STATES, POSITION_ITEMS, MissionDelay,
-                                             MissionItemCommand, MissionJump, MissionLand, MissionLoiter,
-                                             MissionReturn, MissionSetHome, MissionSpeed, MissionTakeoff,
-                                             MissionWaypoint, flatten_mission)
-from rossgc_mav.flight.mission_legs import (LegTarget, Legs, MISSION_MIN_CLIMB_M, SIGMA_ACC, YAW_RATE_RAD_S, smoothstep,
-                                          speed_after)
+from rossgc_mav.flight.mission_items import (MAX_FLOWN_ITEMS, MISSION_STATES, MissionDelay, MissionItemCommand,
+                                             MissionJump, MissionLand, MissionLoiter, MissionReturn, MissionSetHome,
+                                             MissionSpeed, MissionTakeoff, MissionWaypoint, flatten_mission)
+from rossgc_mav.flight.mission_legs import YAW_RATE_RAD_S, Legs
+from rossgc_mav.flight.mission_runner import MIN_LEG_M, MissionRunner
 from rossgc_mav.flight.shaper import SetpointShaper, ShaperLimits
 
 __all__ = ["inputs_from_estimate", 
@@ -401,7 +385,6 @@ class _Paused:
     yaw_rad: float
 
 
-_MIN_LEG_M = 0.2  # an RTL climb or descent shorter than this is no leg of its own [m]
 _FENCE_REARM_S = 1.0  # back inside the geofence this long re-arms its breach action [s]
 _FENCE_SAYS = {"warning": "", "hold": "; holding", "return": "; RTL", "land": "; landing"}  # the breach's event
 
@@ -440,25 +423,6 @@ def _move(start_m, points_m, t0: float, speed: float, min_s: float, yaw: float, 
     return _Move(traj, yaw, speed, tuple(seqs))
 
 
-@dataclass
-class _MissionRun:
-    """A mission being flown (mutable, the commander's own): where it is in the flown order and what it does."""
-    flown: tuple  # the items in the order flown (flatten_mission)
-    speed_m_s: float | None  # in effect (None: MPC_XY_CRUISE)
-    pc: int = 0  # index in ``flown`` of the first item not yet done
-    phase: str = "plan"  # plan | fly (a stretch) | wait (at its stop, for the vehicle) | hold | loiter | land | done
-    climbed: bool = False  # the stretch just flown was the climb of a mission started on the ground
-    from_vehicle: bool = False  # the next stretch starts where the vehicle is (a resume), not at the reference
-    schedule: list = field(default_factory=list)  # (time [s], flown index): items done on the way
-    stop: int = -1  # flown index of the stretch's stop (-1: the climb, no item)
-    stop_pos_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    hold_until_s: float = 0.0
-    stretch: list = field(default_factory=list)  # flown index of each target of the stretch (None: the climb)
-    yaw_next: int = 0  # the stretch's next target whose heading change is still to come
-    yaw: list = field(default_factory=list)  # (t_a, t_b, psi_a, psi_b) [s, rad]: heading changes under way
-    finished: bool = False
-
-
 class Commander:
     """Mode state machine. Not thread-safe; call ``update`` from the control loop."""
 
@@ -480,12 +444,7 @@ class Commander:
         self._setpoint: Setpoint | None = None
         self._shaper = SetpointShaper(self.config.shaper_limits())  # OFFBOARD's (reset on entering it)
         self._setpoint_t = -np.inf
-        self._mission: MissionUploaded | None = None
-        self._mission_run: _MissionRun | None = None  # the mission being flown (or interrupted, or finished)
-        self._mission_count = 0  # items of the mission, up to its highest seq
-        self._mission_current = -1
-        self._mission_reached = -1
-        self._mission_reached_now: list[int] = []  # item seqs reached at this step
+        self._missions = MissionRunner(_MissionServices(self))  # the uploaded mission and its flight
         self._after_move = "HOLD"  # what a finished move turns into: HOLD or LAND
         self._last_t: float | None = None
         self._fence = Geofence()  # the uploaded areas (the limits: config)
@@ -532,7 +491,7 @@ class Commander:
             if inputs.estimator_healthy else None
         self._landing = inputs.landing
         events: list[str] = []
-        self._mission_reached_now = []
+        self._missions.new_step()
         verdicts = tuple(self._handle(c, t_s, s, inputs, events) for c in inputs.commands)
         for c in inputs.failsafe:
             self._handle(c, t_s, s, inputs, events, from_failsafe=True)
@@ -541,10 +500,10 @@ class Commander:
         return CommanderOutput(
             time_s=t_s, armed=self._armed, mode=self._mode, landed_state=self._landed_state(),
             reference=ref, home_m=self._home.copy(), verdicts=verdicts, events=tuple(events),
-            mission_count=self._mission_count,
-            mission_current=self._mission_current, mission_reached=self._mission_reached,
+            mission_count=self._missions.count,
+            mission_current=self._missions.current_seq, mission_reached=self._missions.reached_seq,
             estimate_converged=not self._not_converged(t_s, inputs), config=self.config,
-            mission_state=self._mission_state(), mission_reached_now=tuple(self._mission_reached_now),
+            mission_state=self._missions.state(), mission_reached_now=tuple(self._missions.reached_now),
             fence_breach=self._fence_breach)
 
     # --- commands -------------------------------------------------------------------------------
@@ -568,15 +527,18 @@ class Commander:
                 return Verdict(False, str(e))
             return Verdict(True)
         if isinstance(c, MissionUploaded):
-            return self._mission_uploaded(c, t, s, events)
+            if why := self._missions.upload(c, events):
+                return Verdict(False, why)
+            if self._mode == "MISSION":  # replaced in flight: the new one is flown from its start
+                self._missions.start(t, s)
+            return Verdict(True)
         if isinstance(c, (FenceUploaded, FenceCleared)):
             self._fence = c.fence if isinstance(c, FenceUploaded) else Geofence()
             return Verdict(True)
         if isinstance(c, MissionCleared):
             if self._mode == "MISSION":
                 self._enter_hold(s)
-            self._mission, self._mission_run, self._mission_current, self._mission_reached = None, None, -1, -1
-            self._mission_count = 0
+            self._missions.clear()
             return Verdict(True)
         if isinstance(c, Setpoint):
             if c.pos_frame not in ("world", "offset", "body") or c.vel_frame not in ("world", "body"):
@@ -686,9 +648,9 @@ class Commander:
         descend to RTL_DESCEND_ALT above home (when higher), hover RTL_LAND_DELAY, then LAND (-1: HOLD)."""
         c, home, start = self.config, self._home, self._current_ref_pos(t)
         alt = max(float(s[2]), home[2] + c.rtl_return_alt_m)
-        points = [[start[0], start[1], alt]] if alt - start[2] > _MIN_LEG_M else []
+        points = [[start[0], start[1], alt]] if alt - start[2] > MIN_LEG_M else []
         points.append([home[0], home[1], alt])
-        if alt - home[2] > c.rtl_descend_alt_m + _MIN_LEG_M:
+        if alt - home[2] > c.rtl_descend_alt_m + MIN_LEG_M:
             points.append([home[0], home[1], home[2] + c.rtl_descend_alt_m])
         delay = c.rtl_land_delay_s
         self._start_move(t, points, self._yaw, "HOLD" if delay < 0 else "LAND", start=start, stops=True,
@@ -710,11 +672,9 @@ class Commander:
                 return Verdict(False, "offboard denied: no recent setpoint (stream setpoints first)")
             self._enter_offboard(s)
         elif mode == "MISSION":
-            if self._mission is None or not self._mission.program():
-                return Verdict(False, "mission denied: no mission uploaded")
-            if why := self._mission_outside_fence(s):
+            if why := self._missions.cannot_start(self._geofence(), s):
                 return Verdict(False, why)
-            self._mission_start(t, s)
+            self._missions.start(t, s)
         else:
             return Verdict(False, f"mode {mode} not supported")
         return Verdict(True)
@@ -723,7 +683,7 @@ class Commander:
         """Hold where the vehicle is; keep the active flight (a move, offboard, or the mission) to resume."""
         if self._paused is None and self._mode == "MISSION":
             self._paused = _Paused("MISSION", "HOLD", [], (), self.config.cruise_speed_m_s, self._yaw)
-            self._mission_interrupt()
+            self._missions.interrupt()
             self._enter_hold(s)
             return
         if self._paused is not None or (self._move is None and self._mode != "OFFBOARD"):
@@ -742,7 +702,7 @@ class Commander:
         if p is None:
             return
         if p.mode == "MISSION":
-            self._mission_resume(from_vehicle=True)
+            self._missions.resume()
             return
         if p.points:
             self._start_move(t, p.points, p.yaw_rad, p.after, start=s[0:3], seqs=p.seqs, speed=p.speed_m_s)
@@ -781,14 +741,13 @@ class Commander:
                                          YAW_RATE_RAD_S * dt))
                     self._yaw += turn
                     ref[11] = turn / dt if dt > 0 else 0.0
-        if self._mission_run is not None:
-            self._track_mission(t, s, events)  # MISSION: plans its legs (self._move), stops, holds, ends
+        self._missions.track(t, s, events)  # MISSION: plans its legs (self._move), stops, holds, ends
         if self._move is not None:
             p, v, _ = self._move.traj.sample(t)
             ref[0:3], ref[6:9] = p, v
             ref[5] = self._move.yaw_rad
             if self._mode == "MISSION":
-                ref[5] = self._yaw  # the mission's heading (_track_mission)
+                ref[5] = self._yaw  # the mission's heading (MissionRunner.track)
             elif t >= self._move.traj.times_s[-1] and self._move_done(s):
                 self._hold = self._move.traj.derivative(t, 0)
                 self._move = None
@@ -833,255 +792,6 @@ class Commander:
         if self._mode != "TAKEOFF":
             return True
         return abs(s[2] - self._move.traj.derivative(np.inf, 0)[2]) <= self.config.takeoff_reached_m
-
-    # --- missions -------------------------------------------------------------------------------------------
-    def _mission_uploaded(self, c: MissionUploaded, t, s, events) -> Verdict:
-        program = c.program()
-        try:
-            flatten_mission(program)
-        except ValueError as e:
-            return Verdict(False, str(e))
-        self._mission, self._mission_run, self._mission_reached = c, None, -1
-        self._mission_current = program[0].seq if program else -1
-        self._mission_count = max((it.seq for it in program), default=-1) + 1
-        events.append(f"mission of {len(program)} items accepted")
-        if self._mode == "MISSION":  # replaced in flight: the new one is flown from its start
-            self._mission_start(t, s)
-        return Verdict(True)
-
-    def _mission_start(self, t, s):
-        """MISSION: go on with an interrupted mission from its current item (PX4's resume), else fly it from
-        its first item; the legs are planned at this step's _track_mission."""
-        run = self._mission_run
-        if self._mode == "MISSION" and run is not None and not run.finished:
-            return  # already flying it
-        if run is None or run.finished:
-            self._mission_run = _MissionRun(flatten_mission(self._mission.program()),
-                                            self._mission.initial_speed_m_s())
-            self._mission_reached, self._mission_current = -1, self._mission_run.flown[0].seq
-        else:
-            run.phase = "plan"
-        self._hold = s[0:3].copy() if self._mode == "LAND" else self._current_ref_pos(t)
-        self._move, self._mode = None, "MISSION"
-
-    def _mission_interrupt(self):
-        """The mission stops (a pause): at its resume, the current item is flown again from the vehicle."""
-        if self._mission_run is not None and not self._mission_run.finished:
-            self._mission_run.phase = "plan"
-
-    def _mission_resume(self, from_vehicle: bool):
-        run = self._mission_run
-        if run is None or run.finished:
-            return
-        run.phase, run.from_vehicle = "plan", from_vehicle
-        self._mode = "MISSION"
-
-    def _mission_state(self) -> str:
-        """MISSION_STATES: PX4's MISSION_CURRENT mission_state (paused: interrupted by another mode)."""
-        run = self._mission_run
-        if self._mission is None:
-            return "NONE"
-        if run is None:
-            return "NOT_STARTED"
-        if run.finished:
-            return "COMPLETE"
-        return "ACTIVE" if self._mode == "MISSION" or (run.phase == "land" and self._mode == "LAND") else "PAUSED"
-
-    def _track_mission(self, t, s, events):
-        """One step of the mission: items done on the way, the stop (wait until the vehicle is within the
-        acceptance radius, hold, land), then the next stretch of legs; a landing item ends at touchdown."""
-        run = self._mission_run
-        if run.phase == "land":
-            if self._mode != "LAND":
-                run.phase = "plan"  # the landing was interrupted: fly the landing item again on resume
-            elif self._landing.landed:
-                self._mission_done(t, s, events, run.stop)
-                self._mission_end(events, "mission finished: landed")
-            return
-        if self._mode != "MISSION" or run.finished:
-            return
-        run.yaw = [seg for seg in run.yaw if seg[1] > t - 1.0]
-        self._yaw = self._mission_yaw(t)
-        for _ in range(len(run.flown) + 3):  # items that take no time are done in this step
-            if run.phase == "plan":
-                self._mission_plan(t, s, events)
-                if self._mode != "MISSION" or run.finished:
-                    return
-            if run.phase == "fly":
-                legs = self._move.traj
-                while run.schedule and legs.reach_s(run.schedule[0][0]) <= t:
-                    self._mission_done(t, s, events, run.schedule.pop(0)[1])
-                while run.yaw_next < len(run.stretch) and legs.start_s(run.yaw_next) <= t:
-                    self._mission_turn(legs, run.yaw_next)  # a heading to turn to on this leg
-                    run.yaw_next += 1
-                self._yaw = self._mission_yaw(t)
-                if t < legs.end_s:
-                    return
-                run.phase = "wait"
-            if run.phase == "wait":
-                if not self._mission_at_stop(s) or any(tb > t for _, tb, _, _ in run.yaw):
-                    return  # (a stop waits for its heading too)
-                it = run.flown[run.stop] if run.stop >= 0 else None
-                if it is None:
-                    run.climbed, run.phase = True, "plan"
-                    continue
-                if isinstance(it, MissionLand):
-                    self._enter_land(s)
-                    run.phase = "land"
-                    return
-                if isinstance(it, MissionLoiter) and not math.isfinite(it.time_s):
-                    run.phase = "loiter"  # unlimited: never reached
-                    return
-                hold = it.hold_s if isinstance(it, MissionWaypoint) else it.time_s if isinstance(it, MissionLoiter) else 0.0
-                run.phase, run.hold_until_s = "hold", t + (hold or 0.0)
-            if run.phase == "hold":
-                if t < run.hold_until_s:
-                    return
-                self._mission_done(t, s, events, run.stop)
-                run.phase = "plan"
-                continue
-            return
-
-    def _mission_at_stop(self, s) -> bool:
-        """The vehicle is close enough to the stretch's stop: within the item's acceptance radius (3-D), or
-        for the climb of a mission started on the ground, within takeoff_reached_m of its altitude."""
-        run = self._mission_run
-        if run.stop < 0:
-            return abs(s[2] - run.stop_pos_m[2]) <= self.config.takeoff_reached_m
-        return bool(np.linalg.norm(s[0:3] - run.stop_pos_m) <= run.flown[run.stop].acceptance_m)
-
-    def _mission_plan(self, t, s, events):
-        """From the current item: do the items that take no time, then plan the next stretch (the legs to the
-        next stop: a waypoint with a hold, a takeoff, loiter or landing, or the last position before an item
-        that is no position) as self._move, or hold for a delay, or hand over to the RTL, or end."""
-        run = self._mission_run
-        start = s[0:3].copy() if run.from_vehicle else self._current_ref_pos(t)
-        run.from_vehicle = False
-        just_climbed, run.climbed = run.climbed, False
-        flown = run.flown
-        while run.pc < len(flown) and isinstance(flown[run.pc], (MissionSpeed, MissionJump, MissionSetHome)):
-            self._mission_done(t, s, events, run.pc)
-        if run.pc >= len(flown):
-            self._mission_end(events, "mission finished")
-            return
-        it = flown[run.pc]
-        self._move, self._hold = None, start
-        if isinstance(it, MissionReturn):
-            self._mission_done(t, s, events, run.pc)
-            self._mission_end(events, "mission finished: returning to launch", hold=False)
-            self._rtl(t, s)
-            return
-        if isinstance(it, MissionDelay):
-            run.stop, run.phase, run.hold_until_s = run.pc, "hold", t + it.delay_s
-            return
-        if self._landing.landed and not just_climbed:
-            if isinstance(it, MissionLand):  # on the ground already
-                self._mission_done(t, s, events, run.pc)
-                self._mission_end(events, "mission finished: landed")
-                return
-            z = self._mission_pos(it, self._home, start)[2]
-            if not isinstance(it, MissionTakeoff):
-                z = max(z, start[2] + MISSION_MIN_CLIMB_M)
-            if z - start[2] > _MIN_LEG_M:  # climb where the vehicle is first, then fly
-                run.stop, run.stop_pos_m = -1, np.array([start[0], start[1], z])
-                self._mission_fly(t, start, [(LegTarget(run.stop_pos_m, self._mission_speed(run.speed_m_s), 0.0),
-                                              None)], [])
-                return
-        targets, schedule, home, speed = [], [], self._home.copy(), run.speed_m_s
-        here = start
-        for j in range(run.pc, len(flown)):
-            it = flown[j]
-            if isinstance(it, (MissionSpeed, MissionJump)) or (isinstance(it, MissionSetHome) and it.pos_m is not None):
-                schedule.append((len(targets) - 1, j))  # done when the target before it is reached
-                if isinstance(it, MissionSpeed):
-                    speed = speed_after(speed, it)
-                elif isinstance(it, MissionSetHome):
-                    home = np.asarray(it.pos_m, float)
-                continue
-            if not isinstance(it, POSITION_ITEMS):
-                break  # a delay, a return, or a home where the vehicle will be: the stretch stops before it
-            here = self._mission_pos(it, home, here)
-            through = isinstance(it, MissionWaypoint) and it.hold_s is None
-            targets.append((LegTarget(here, self._mission_speed(speed), it.acceptance_m if through else 0.0), j))
-            if not through:
-                break
-        targets[-1] = (dataclasses.replace(targets[-1][0], corner_m=0.0), targets[-1][1])  # the stretch ends at rest
-        run.stop, run.stop_pos_m = targets[-1][1], targets[-1][0].pos_m
-        self._mission_fly(t, start, targets, [(k, j) for k, j in schedule if k < len(targets) - 1])
-
-    def _mission_fly(self, t, start, targets, schedule):
-        """Fly ``targets`` [(LegTarget, flown index or None)] from ``start``; ``schedule``: (target index, flown
-        index) of the items done when that target is reached (the stop's own are done after the stop)."""
-        run, c = self._mission_run, self.config
-        legs = Legs(start, [g for g, _ in targets], t, c.acc_hor_m_s2, c.jerk_auto_m_s3, c.max_climb_m_s,
-                     c.max_descent_m_s)
-        self._move = _Move(legs, self._yaw, max(g.speed_m_s for g, _ in targets))
-        done = [(k, j) for k, (_, j) in enumerate(targets[:-1])] + list(schedule)
-        run.schedule = sorted(done, key=lambda x: x[1])  # in flown order (their reach times follow it)
-        run.stretch, run.yaw_next, run.phase = [j for _, j in targets], 0, "fly"
-
-    def _mission_turn(self, legs: Legs, k: int):
-        """The heading change of the stretch's target k (if it has a yaw): a smoothstep from where the last
-        one ends, over its leg, at most MPC_YAWRAUTO_MAX."""
-        run = self._mission_run
-        j = run.stretch[k]
-        want = getattr(run.flown[j], "yaw_rad", None) if j is not None else None
-        if want is None or not math.isfinite(want):
-            return
-        psi = run.yaw[-1][3] if run.yaw else self._yaw
-        ta = max(legs.start_s(k), run.yaw[-1][1] if run.yaw else -math.inf)
-        dpsi = wrap_pi(want - psi)
-        tb = ta + max(legs.reach_s(k) - legs.start_s(k), SIGMA_ACC * abs(dpsi) / YAW_RATE_RAD_S, 1e-3)
-        run.yaw.append((ta, tb, psi, psi + dpsi))
-
-    def _mission_yaw(self, t) -> float:
-        """The heading [rad] of the stretch at t [s]: its yaw changes, each a smoothstep."""
-        run = self._mission_run
-        psi = self._yaw
-        for ta, tb, pa, pb in run.yaw:
-            if t >= ta:
-                psi = pa + (pb - pa) * smoothstep((t - ta) / (tb - ta))
-        return psi
-
-    def _mission_speed(self, speed) -> float:
-        return min(speed or self.config.cruise_speed_m_s, self.config.max_speed_m_s)
-
-    def _mission_pos(self, it, home, here) -> np.ndarray:
-        """(3,) NWU [m] of a position item: NaN x, y are ``here``'s; a landing at ``here``'s altitude; an
-        altitude above home on ``home``."""
-        p = np.asarray(it.pos_m, float).copy()
-        here = np.asarray(here, float)
-        p[0:2] = np.where(np.isfinite(p[0:2]), p[0:2], here[0:2])
-        if isinstance(it, MissionLand):
-            p[2] = here[2]
-        elif getattr(it, "above_home", False):
-            p[2] += home[2]
-        return p
-
-    def _mission_done(self, t, s, events, k: int):
-        """Flown item k is done: reached (reported), its effect applied, and the next is the current."""
-        run = self._mission_run
-        it = run.flown[k]
-        if isinstance(it, MissionSpeed):
-            run.speed_m_s = speed_after(run.speed_m_s, it)
-        elif isinstance(it, MissionSetHome):
-            self._home = np.asarray(it.pos_m, float).copy() if it.pos_m is not None else s[0:3].copy()
-            events.append("home set")
-        run.pc = k + 1
-        self._mission_reached = it.seq
-        self._mission_reached_now.append(it.seq)
-        events.append(f"reached mission item {it.seq}")
-        if run.pc < len(run.flown):
-            self._mission_current = run.flown[run.pc].seq
-
-    def _mission_end(self, events, why: str, hold: bool = True):
-        """The mission is finished: HOLD at the reference (unless a return or landing flies on)."""
-        run = self._mission_run
-        run.finished, run.phase, run.schedule = True, "done", []
-        events.append(why)
-        if hold and self._mode == "MISSION":
-            self._hold = self._current_ref_pos(self._last_t)
-            self._move, self._mode = None, "HOLD"
 
     def _start_move(self, t, points, yaw, after: str, start=None, seqs=(), speed=None, stops=False, hold_s=0.0):
         """Move from the current reference point (or ``start``) through ``points``, at ``speed`` (default
@@ -1150,16 +860,6 @@ class Commander:
             self._paused = self._paused if action == "warning" else None  # the action replaces a failsafe pause
             events.append(text + _FENCE_SAYS[action])
 
-    def _mission_outside_fence(self, s) -> str:
-        """Why the mission cannot be started for the geofence (PX4's mission feasibility check), or "": the
-        first position item whose position (from home, for the relative altitudes) breaches it."""
-        fence, here = self._geofence(), s[0:3]
-        for it in self._mission.program():
-            if isinstance(it, POSITION_ITEMS):
-                if why := fence.breach(self._mission_pos(it, self._home, here), self._home):
-                    return f"mission denied: item {it.seq} outside geofence: {why}"
-        return ""
-
     def _enter_hold(self, s):
         self._mode, self._move, self._hold = "HOLD", None, s[0:3].copy()
 
@@ -1177,6 +877,38 @@ class Commander:
         if self._mode == "LAND":
             return "ON_GROUND" if self._landing.landed else "LANDING"
         return "ON_GROUND" if self._landing.landed else "IN_AIR"
+
+
+def _commander_attr(name: str) -> property:
+    """The commander's attribute ``name``, read and written through its _MissionServices."""
+    return property(lambda self: getattr(self._c, name), lambda self, value: setattr(self._c, name, value))
+
+
+class _MissionServices:
+    """The commander's services its mission runner flies with (mission_runner.MissionHost)."""
+    config = property(lambda self: self._c.config)
+    home_m = _commander_attr("_home")  # (3,) NWU [m]
+    yaw_rad = _commander_attr("_yaw")  # [rad]
+    mode = _commander_attr("_mode")
+    landed = property(lambda self: self._c._landing.landed)
+
+    def __init__(self, commander: Commander):
+        self._c = commander
+
+    def ref_pos_m(self, t_s: float) -> np.ndarray:
+        return self._c._current_ref_pos(t_s)
+
+    def fly(self, legs: Legs, speed_m_s: float):
+        self._c._move = _Move(legs, self._c._yaw, speed_m_s)
+
+    def hold(self, pos_m: np.ndarray):
+        self._c._move, self._c._hold = None, pos_m
+
+    def enter_land(self, s: np.ndarray):
+        self._c._enter_land(s)
+
+    def rtl(self, t_s: float, s: np.ndarray):
+        self._c._rtl(t_s, s)
 
 
 def _name(c) -> str:
