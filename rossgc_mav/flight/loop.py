@@ -27,10 +27,6 @@ With an arming arbiter (a loop on a simulator link):
   start before the first fix) is found in 1/3 s (hit ground) and idles. Armed before its first
   estimate, a service cannot tell a vehicle on the ground from one it takes over in the air (the
   land detector starts in the air); the descent is safe for both ("no estimate yet: descending").
-
-A GPS fix measured before the first IMU sample waits for it (:meth:`ControlLoop.measure`): a
-simulator sends the fix of time t before the sensors of t, and the INS filter, which starts at its
-first IMU sample, would drop it as stale (a vehicle taken over in the air has its fix at once).
 """
 from __future__ import annotations
 
@@ -127,8 +123,6 @@ class ControlLoop:
         self._sent_ref_vz = math.nan  # ... and its reference's vertical velocity
         self._no_estimate = ""  # armed without a usable estimate: "descending", "on the ground" or ""
         self._had_estimate = False  # a usable estimate since the vehicle was armed
-        self._imu_seen = False  # an IMU sample has been measured
-        self._early_fix = None  # the newest GPS fix measured before the first IMU sample
         self.events: list[tuple[float, str, int]] = []
         self.steps = 0
         self.certified_steps = 0  # steps with V <= c
@@ -143,19 +137,11 @@ class ControlLoop:
 
     # --- inputs ------------------------------------------------------------------------------
     def measure(self, r: Received) -> None:
-        """Feed one decoded message to the estimator (and to the raw log with ``log_raw``); a GPS
-        fix before the first IMU sample is fed right after it (module docstring)."""
+        """Feed one decoded message to the estimator (and to the raw log with ``log_raw``)."""
         if r.kind == "imu":
             self.estimator.on_imu(r.data)
-            if self._early_fix is not None:  # the fix that came just before the first IMU sample
-                fix, self._early_fix = self._early_fix, None
-                self.estimator.on_gps(fix)
-            self._imu_seen = True
         elif r.kind == "gps":
-            if self._imu_seen:
-                self.estimator.on_gps(r.data)
-            else:  # a filter starts at its first IMU sample (the INS EKF drops an earlier fix as stale):
-                self._early_fix = r.data  # the newest waits for it (a simulator sends GPS before IMU)
+            self.estimator.on_gps(r.data)
         elif r.kind == "state":
             self.estimator.on_state(r.data)
         if self.log is not None and self.log_raw and r.msg is not None:

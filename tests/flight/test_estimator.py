@@ -16,8 +16,9 @@ def test_ins_ekf_tracks_a_manoeuvre(vehicle, model):
     ch = Chain(vehicle, model)
     ekf = InsEkf(vehicle.gravity_m_s2, mag_declination_rad=declination(ch.sensors))
     rows = ch.fly(ekf, 8.0)
-    # the link's decoder holds the first sample after the jump until the next one confirms it
-    assert not rows[1][1].healthy and "GPS" in rows[1][1].reason
+    # unhealthy at first: the first fix (sent before the first IMU sample) is fused at once, the attitude
+    # has not converged yet
+    assert not rows[1][1].healthy and "attitude std" in rows[1][1].reason
     assert all(est.healthy for tr, est in rows if tr.time_s >= 0.5)
     err = errors(rows, 1.0)
     assert err[0:3].max() < 0.08  # m

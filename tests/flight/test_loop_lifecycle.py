@@ -189,8 +189,9 @@ def test_in_the_air_before_the_first_fix_a_vehicle_that_follows_the_descent_is_n
 
 
 def test_a_fix_before_the_first_imu_sample_waits_for_it(vehicle):
-    """The real INS filter drops a fix that comes before its first IMU sample as stale; the loop
-    feeds it right after, so the filter has its first fix at once."""
+    """A simulator sends the fix of time t before the sensors of t: the INS filter keeps the newest fix
+    that comes before its first IMU sample and fuses it right after, so it has its first fix at once,
+    also through the loop."""
     from rossgc_mav.flight.estimation.ins_ekf import InsEkf
     from rossgc_mav.flight.messages import GpsMeasurement, ImuMeasurement
     from rossgc_mav.links.px4 import Received
@@ -199,18 +200,21 @@ def test_a_fix_before_the_first_imu_sample_waits_for_it(vehicle):
         return Received("imu", ImuMeasurement(t, np.zeros(3), np.array([0.0, 0.0, vehicle.gravity_m_s2]),
                                               np.array([0.2, 0.0, -0.4]), 488.0), None)
 
-    fix = Received("gps", GpsMeasurement(0.0, np.zeros(3), np.zeros(3), (0.3, 0.4)), None)
+    def fix(t, north_m=0.0):
+        return Received("gps", GpsMeasurement(t, np.array([north_m, 0.0, 0.0]), np.zeros(3), (0.3, 0.4)), None)
+
     alone = InsEkf(vehicle.gravity_m_s2)
-    alone.on_gps(fix.data)
+    alone.on_gps(fix(-0.004, 5.0).data)  # an older one: replaced by the newest
+    alone.on_gps(fix(0.0).data)
     alone.on_imu(imu(0.0).data)
-    assert alone.estimate(0.0).reason == "no GPS fix fused yet" and alone.counters.stale == 1
+    est = alone.estimate(0.0)
+    assert est.reason != "no GPS fix fused yet" and alone.counters.stale == 0 and alone.counters.gps == 2
+    assert abs(est.state[0]) < 0.5  # the newest fix (0 m), not the older one (5 m north)
     ekf = InsEkf(vehicle.gravity_m_s2)
     loop = ControlLoop(Controller(QuadModel.from_vehicle(vehicle), nominal_gain(vehicle)), ekf,
                        ScriptedReference(np.zeros(12)), certificate=None)
-    loop.measure(fix)
-    assert ekf.counters.gps == 0  # waiting
+    loop.measure(fix(0.0))
     loop.measure(imu(0.0))
-    assert ekf.counters.gps == 1 and ekf.counters.stale == 0
-    assert np.isfinite(ekf.estimate(0.0).age_s) and ekf.estimate(0.0).reason != "no GPS fix fused yet"
-    loop.measure(Received("gps", GpsMeasurement(0.004, np.zeros(3), np.zeros(3), (0.3, 0.4)), None))
-    assert ekf.counters.gps == 2  # after the first IMU sample: at once
+    assert ekf.counters.stale == 0 and ekf.estimate(0.0).reason != "no GPS fix fused yet"
+    loop.measure(fix(0.004))
+    assert ekf.counters.gps == 2 and ekf.counters.stale == 0

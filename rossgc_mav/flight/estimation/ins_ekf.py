@@ -23,7 +23,9 @@ the tilt and accel-bias terms), with the current covariance and no process noise
 Sound enough because over 0.2 s the neglected terms are second order (g lag^2 sigma_att / 2 = 2 mm
 at 0.01 rad) and the IMU noise over the lag (0.003 m/s) is far below the fix's own (0.1 m/s), while
 the motion itself (1-2 m/s in a step, 0.3 m) is carried exactly by the buffered nominal state. A fix
-not yet reached by the filter waits for the IMU; one older than the buffer is stale.
+not yet reached by the filter waits for the IMU; one older than the buffer is stale. A fix that
+arrives before the filter's first IMU sample waits for it (the newest one): a simulator sends the fix
+of time t before the sensors of t, and a vehicle taken over in the air then has its fix at once.
 
 First fix and recovery: the first fix (after start or a restart) does not update through the
 covariance the IMU-only start built up, it resets position and velocity to the fix (moved by the
@@ -120,6 +122,7 @@ class InsEkf:
         self._gyro = np.zeros(3)  # last raw gyro (FLU)
         self._t_gps: float | None = None  # time stamp of the last fused fix
         self._pending_gps: GpsMeasurement | None = None
+        self._early_gps: GpsMeasurement | None = None  # the newest fix that came before the first IMU sample
         self._baro_ref: float | None = None
         self._baro_last: float | None = None
         self._aux_phase = 0
@@ -167,6 +170,13 @@ class InsEkf:
         self._landed = bool(landed)
 
     def on_imu(self, m: ImuMeasurement) -> None:
+        starting = self.t_s is None
+        self._on_imu(m)
+        if starting and self.t_s is not None and self._early_gps is not None:
+            g, self._early_gps = self._early_gps, None
+            self._accept_gps(g)
+
+    def _on_imu(self, m: ImuMeasurement) -> None:
         self.counters.imu += 1
         if self.mag_ref_heading is None:
             self.counters.stale += 1
@@ -218,8 +228,14 @@ class InsEkf:
 
     def on_gps(self, m: GpsMeasurement) -> None:
         self.counters.gps += 1
+        if self.t_s is None:  # before the first IMU sample: the newest waits for it (module docstring)
+            self._early_gps = m
+            return
+        self._accept_gps(m)
+
+    def _accept_gps(self, m: GpsMeasurement) -> None:
         t_meas = m.t_s - self.gps_delay_s
-        if self.t_s is None or abs(t_meas - self.t_s) > MAX_GAP_S:
+        if abs(t_meas - self.t_s) > MAX_GAP_S:
             self.counters.stale += 1
             return
         if t_meas > self.t_s + 1e-9:
