@@ -15,6 +15,7 @@ from rossgc_mav.flight.commander import FenceCleared, FenceUploaded, MissionClea
 from rossgc_mav.gcs.face import GcsFace
 
 from test_gcs_face import Clock, Peer, poll_until, telemetry
+from test_gcs_mission_face import upload
 
 FENCE, RALLY, MISSION = mav.MAV_MISSION_TYPE_FENCE, mav.MAV_MISSION_TYPE_RALLY, mav.MAV_MISSION_TYPE_MISSION
 INC, CIRCLE_OUT = mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, mav.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION
@@ -31,21 +32,6 @@ def _fence(peer, corners=SQUARE, count=None):
     n = len(corners) if count is None else count
     items = [_item(peer, k, INC, n, c, FENCE, p2=1.0) for k, c in enumerate(corners)]
     return items + [_item(peer, len(items), CIRCLE_OUT, 4.0, (10.0, 0.0), FENCE)]
-
-
-def _upload(face, peer, items, kind) -> tuple[list, list]:
-    """Upload ``items`` of ``kind`` answering each request; (the face's commands, what it sent back)."""
-    peer.send(peer.mav.mission_count_encode(1, 1, len(items), kind))
-    cmds, msgs = [], []
-    for _ in range(len(items) + 1):
-        cmds += poll_until(face, 99, 0.05)
-        got = peer.drain(0.05)
-        msgs += got
-        for m in got:
-            if m.get_type() == "MISSION_REQUEST_INT":
-                peer.send(items[m.seq])
-    cmds += poll_until(face, 99, 0.05)
-    return cmds, msgs + peer.drain(0.1)
 
 
 def _download(face, peer, kind) -> list:
@@ -88,7 +74,7 @@ def test_a_fence_goes_to_the_commander_comes_back_on_download_and_is_cleared():
     face, peer = _link()
     try:
         sent = _fence(peer)
-        cmds, msgs = _upload(face, peer, sent, FENCE)
+        cmds, msgs = upload(face, peer, sent, FENCE)
         assert _acks(msgs) == [(mav.MAV_MISSION_ACCEPTED, FENCE)] and len(cmds) == 1
         fence = cmds[0].fence
         assert isinstance(cmds[0], FenceUploaded) and len(fence.polygons) == 1 and len(fence.circles) == 1
@@ -101,14 +87,14 @@ def test_a_fence_goes_to_the_commander_comes_back_on_download_and_is_cleared():
         # a mission with a waypoint outside the fence: refused at its upload, naming the item
         wp = [peer.mav.mission_item_int_encode(1, 1, k, mav.MAV_FRAME_LOCAL_NED, mav.MAV_CMD_NAV_WAYPOINT, 0, 1,
                                                0, 1, 0, math.nan, x, 0, -2.0) for k, x in enumerate((50000, 300000))]
-        cmds, msgs = _upload(face, peer, wp, MISSION)
+        cmds, msgs = upload(face, peer, wp, MISSION)
         assert _acks(msgs) == [(mav.MAV_MISSION_INVALID_PARAM5_X, MISSION)] and cmds == []
         assert _said(msgs) == ["mission item 1: outside geofence: 10.00 m outside inclusion polygon 0"]
         peer.send(peer.mav.mission_clear_all_encode(1, 1, FENCE))
         cmds = poll_until(face, 1, 0.5)
         assert [type(c) for c in cmds] == [FenceCleared] and _acks(peer.drain(0.1)) == [(mav.MAV_MISSION_ACCEPTED, FENCE)]
         assert _download(face, peer, FENCE) == []
-        cmds, msgs = _upload(face, peer, wp, MISSION)  # no fence now: the same mission is accepted
+        cmds, msgs = upload(face, peer, wp, MISSION)  # no fence now: the same mission is accepted
         assert _acks(msgs) == [(mav.MAV_MISSION_ACCEPTED, MISSION)] and isinstance(cmds[0], MissionUploaded)
     finally:
         face.close()
@@ -118,7 +104,7 @@ def test_a_fence_goes_to_the_commander_comes_back_on_download_and_is_cleared():
 def test_malformed_fences_are_refused_with_one_ack_and_the_reason_and_the_earlier_fence_stays():
     face, peer = _link()
     try:
-        _upload(face, peer, _fence(peer), FENCE)
+        upload(face, peer, _fence(peer), FENCE)
         bad = {
             "fence item 0: polygon of 2 vertices": (_fence(peer, SQUARE[:2]), mav.MAV_MISSION_INVALID_PARAM1),
             "fence item 0: polygon of 4 vertices has 3": (_fence(peer, SQUARE[:3], count=4),
@@ -129,7 +115,7 @@ def test_malformed_fences_are_refused_with_one_ack_and_the_reason_and_the_earlie
                                                           mav.MAV_MISSION_UNSUPPORTED),
         }
         for why, (items, result) in bad.items():
-            cmds, msgs = _upload(face, peer, items, FENCE)
+            cmds, msgs = upload(face, peer, items, FENCE)
             assert cmds == [] and _acks(msgs) == [(result, FENCE)], why
             assert _said(msgs) == [why]
         assert len(_download(face, peer, FENCE)) == 5 and face.counters["mission rejected"] == len(bad)
@@ -143,19 +129,19 @@ def test_rally_points_round_trip_and_clear_all_clears_every_type():
     try:
         rally = [_item(peer, k, mav.MAV_CMD_NAV_RALLY_POINT, 0, xy, RALLY, frame=mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                        z=15.0) for k, xy in enumerate([(30.0, 5.0), (-12.0, 40.0)])]
-        cmds, msgs = _upload(face, peer, rally, RALLY)
+        cmds, msgs = upload(face, peer, rally, RALLY)
         assert _acks(msgs) == [(mav.MAV_MISSION_ACCEPTED, RALLY)] and cmds == []  # kept, not flown
         back = _download(face, peer, RALLY)
         assert [(m.x, m.y, m.z, m.frame, m.command) for m in back] == [(m.x, m.y, m.z, m.frame, m.command) for m in rally]
         bad = [_item(peer, 0, mav.MAV_CMD_NAV_RALLY_POINT, 0, (0, 0), RALLY, frame=mav.MAV_FRAME_LOCAL_NED)]
-        _, msgs = _upload(face, peer, bad, RALLY)
+        _, msgs = upload(face, peer, bad, RALLY)
         assert _acks(msgs) == [(mav.MAV_MISSION_UNSUPPORTED_FRAME, RALLY)] and len(_download(face, peer, RALLY)) == 2
         peer.send(peer.mav.mission_count_encode(1, 1, 1, 7))  # no such mission type
         poll_until(face, 99, 0.1)
         msgs = peer.drain(0.1)
         assert _acks(msgs) == [(mav.MAV_MISSION_UNSUPPORTED, 7)]
         assert not any(m.get_type() == "MISSION_REQUEST_INT" for m in msgs)
-        _upload(face, peer, _fence(peer), FENCE)
+        upload(face, peer, _fence(peer), FENCE)
         peer.send(peer.mav.mission_clear_all_encode(1, 1, mav.MAV_MISSION_TYPE_ALL))
         cmds = poll_until(face, 2, 0.5)
         assert {type(c) for c in cmds} == {MissionCleared, FenceCleared}

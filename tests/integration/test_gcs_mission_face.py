@@ -21,9 +21,10 @@ def _items(peer, commands):
                                              x, y, z) for k, (c, p1, p2, x, y, z) in enumerate(commands)]
 
 
-def _upload(face, peer, items) -> tuple[list, list]:
-    """Upload ``items`` answering each request; (the face's commands, what it sent back)."""
-    peer.send(peer.mav.mission_count_encode(1, 1, len(items)))
+def upload(face, peer, items, kind=mav.MAV_MISSION_TYPE_MISSION) -> tuple[list, list]:
+    """Upload ``items`` of mission type ``kind`` answering each request; (the face's commands, what it
+    sent back)."""
+    peer.send(peer.mav.mission_count_encode(1, 1, len(items), kind))
     cmds, msgs = [], []
     for _ in range(len(items) + 1):
         cmds += poll_until(face, 99, 0.05)
@@ -48,18 +49,18 @@ def test_an_unsupported_item_is_refused_with_one_ack_and_the_earlier_mission_sta
     try:
         face.publish(telemetry())
         wp = mav.MAV_CMD_NAV_WAYPOINT
-        cmds, msgs = _upload(face, peer, _items(peer, [(wp, 0, 1, 10000, 0, -2.0), (wp, 0, 1, 20000, 0, -2.0)]))
+        cmds, msgs = upload(face, peer, _items(peer, [(wp, 0, 1, 10000, 0, -2.0), (wp, 0, 1, 20000, 0, -2.0)]))
         assert [m.type for m in msgs if m.get_type() == "MISSION_ACK"] == [mav.MAV_MISSION_ACCEPTED]
         assert len(cmds) == 1 and isinstance(cmds[0], MissionUploaded) and len(cmds[0].items) == 2
         # a camera trigger in the middle: refused at it, the rest never requested
         bad = [(wp, 0, 1, 10000, 0, -2.0), (mav.MAV_CMD_IMAGE_START_CAPTURE, 0, 0, 0, 0, 0.0), (wp, 0, 1, 0, 0, -2.0)]
-        cmds, msgs = _upload(face, peer, _items(peer, bad))
+        cmds, msgs = upload(face, peer, _items(peer, bad))
         assert [m.type for m in msgs if m.get_type() == "MISSION_ACK"] == [mav.MAV_MISSION_UNSUPPORTED]
         assert [m.seq for m in msgs if m.get_type() == "MISSION_REQUEST_INT"] == [0, 1] and cmds == []
         assert any(m.get_type() == "STATUSTEXT" and "command 2000 not supported" in m.text for m in msgs)
         # a mission whose items are fine alone, but not together: refused after its last item
         rtl = mav.MAV_CMD_NAV_RETURN_TO_LAUNCH
-        cmds, msgs = _upload(face, peer, _items(peer, [(rtl, 0, 0, 0, 0, 0.0), (wp, 0, 1, 0, 0, -2.0)]))
+        cmds, msgs = upload(face, peer, _items(peer, [(rtl, 0, 0, 0, 0, 0.0), (wp, 0, 1, 0, 0, -2.0)]))
         assert [m.type for m in msgs if m.get_type() == "MISSION_ACK"] == [mav.MAV_MISSION_INVALID_SEQUENCE] and cmds == []
         peer.send(peer.mav.mission_request_list_encode(1, 1))
         poll_until(face, 99, 0.1)
@@ -75,7 +76,7 @@ def test_every_item_reached_is_reported_and_the_state_at_once():
     try:
         face.publish(telemetry())
         wp = mav.MAV_CMD_NAV_WAYPOINT
-        _upload(face, peer, _items(peer, [(wp, 0, 1, 10000, 0, -2.0), (mav.MAV_CMD_DO_CHANGE_SPEED, 1, 2, 0, 0, 0.0),
+        upload(face, peer, _items(peer, [(wp, 0, 1, 10000, 0, -2.0), (mav.MAV_CMD_DO_CHANGE_SPEED, 1, 2, 0, 0, 0.0),
                                           (wp, 0, 1, 20000, 0, -2.0)]))
         peer.drain(0.1)
         base = dataclasses.replace(telemetry(t=10.0, armed=True, mode="MISSION"), mission_state="ACTIVE",
