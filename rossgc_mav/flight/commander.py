@@ -358,6 +358,8 @@ class CommanderOutput:
     mission_state: str = "NONE"  # one of MISSION_STATES (MISSION_CURRENT's mission_state)
     mission_reached_now: tuple[int, ...] = ()  # item seqs reached at this step, in order (MISSION_ITEM_REACHED)
     fence_breach: str = ""  # what the vehicle breaches of the geofence now ("": inside, or on the ground)
+    critical_events: tuple[str, ...] = ()  # those of ``events`` a ground station must see at once (PX4 sends
+    # them with mavlink_log_critical: a geofence breach and its action)
 
 
 @dataclass(frozen=True)
@@ -387,6 +389,7 @@ class _Paused:
 
 _FENCE_REARM_S = 1.0  # back inside the geofence this long re-arms its breach action [s]
 _FENCE_SAYS = {"warning": "", "hold": "; holding", "return": "; RTL", "land": "; landing"}  # the breach's event
+_FENCE_EVENT = "geofence breached: "  # how a breach's event starts (CommanderOutput.critical_events)
 
 
 _SEPTIC_PEAK_ACC = 7.5132  # peak acceleration of the 7th-order rest-to-rest polynomial, x distance / duration^2
@@ -504,7 +507,7 @@ class Commander:
             mission_current=self._missions.current_seq, mission_reached=self._missions.reached_seq,
             estimate_converged=not self._not_converged(t_s, inputs), config=self.config,
             mission_state=self._missions.state(), mission_reached_now=tuple(self._missions.reached_now),
-            fence_breach=self._fence_breach)
+            fence_breach=self._fence_breach, critical_events=tuple(e for e in events if e.startswith(_FENCE_EVENT)))
 
     # --- commands -------------------------------------------------------------------------------
     def _handle(self, c, t: float, s: np.ndarray, inputs: CommanderInputs, events: list[str],
@@ -842,7 +845,7 @@ class Commander:
         self._fence_clear_since = None
         if not self._fence_tripped:
             self._fence_tripped = True
-            self._fence_act(t, s, events, f"geofence breached: {self._fence_breach}")
+            self._fence_act(t, s, events, f"{_FENCE_EVENT}{self._fence_breach}")
 
     def _fence_act(self, t, s, events, text: str):
         """GF_ACTION for a breach (geofence.breach_response: what, in this mode)."""

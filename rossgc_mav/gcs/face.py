@@ -20,7 +20,7 @@ Per control step the owner calls, in this order:
     commands = face.poll()                    # decoded commander commands (rossgc_mav.flight.commander)
     out = commander.update(t, CommanderInputs(..., commands=commands, landing=...))
     face.answer(out.verdicts)                 # COMMAND_ACK / PARAM_VALUE / STATUSTEXT reasons
-    for text in out.events: face.announce(text)
+    for text in out.events: face.announce(text)   # CRITICAL for out.critical_events (a geofence breach)
     face.publish(Telemetry.from_commander(out, state, ..., thrust_N=rec.control.thrust_N))  # streams
 ``face.last_heard_s`` (its clock) is when a peer last sent us a message: the failsafe's GCS link
 age (rossgc_mav.flight.failsafe.policy). Link-level requests (REQUEST_MESSAGE, SET_/GET_MESSAGE_INTERVAL,

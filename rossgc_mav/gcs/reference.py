@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mav
 
 from rossgc_mav.flight.arming import ArmingArbiter
 from rossgc_mav.flight.commanded import CommanderSeat
@@ -85,7 +86,7 @@ class CommandedReference(CommanderSeat):
             self._unsent = None
             self.face.answer(out.verdicts)  # (the failsafe's own commands get no verdict, no ACK)
             for e in out.events:
-                self.face.announce(e)
+                self.face.announce(e, mav.MAV_SEVERITY_CRITICAL if e in out.critical_events else mav.MAV_SEVERITY_INFO)
             healthy = inputs.estimator_healthy and (out.armed or out.estimate_converged)
             self.face.publish(Telemetry.from_commander(out, inputs.state, healthy, self.certificate_ok,
                                                        state_std=inputs.state_std, thrust_N=rec.control.thrust_N))

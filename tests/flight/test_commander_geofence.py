@@ -153,3 +153,14 @@ def test_on_the_ground_nothing_breaches():
     f.step(SetParam("GF_ACTION", 2))
     f.fly(2.0)
     assert f.out.armed and f.out.fence_breach == "" and breaches(f) == []
+
+
+def test_a_breach_and_its_action_are_critical_events_and_nothing_else_is():
+    f = Flight()
+    f.step(SQUARE)
+    outs = f.airborne(2.0, 6.0)
+    assert all(o.critical_events == () for o in outs) and f.events  # arming and takeoff say things, not critical
+    f.step(NORTH, SetMode("OFFBOARD"))
+    crit = []
+    stream(f, NORTH, 12.0, until=lambda o: crit.extend(o.critical_events) or o.mode != "OFFBOARD")
+    assert f.out.mode == "HOLD" and crit == breaches(f) and len(crit) == 1

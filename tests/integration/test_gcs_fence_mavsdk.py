@@ -57,6 +57,8 @@ async def _out_north(svc, off, mode: str) -> tuple[float, float]:
     await _until(svc, lambda: first(t0, "OFFBOARD") is not None, 5, "OFFBOARD")
     await _until(svc, lambda: first(first(t0, "OFFBOARD"), mode) is not None, 20, f"the breach's {mode}")
     t = first(first(t0, "OFFBOARD"), mode)
+    # the loop's history gets that step's record after the reference has recorded it
+    await _until(svc, lambda: any(r.t_s >= t for r in list(svc.loop.history)), 5, "the step's record")
     return t, float(next(r.truth[0] for r in list(svc.loop.history) if r.t_s >= t))
 
 
@@ -67,7 +69,7 @@ def _north_after(svc, t0: float) -> np.ndarray:
 
 def test_mavsdk_geofence_round_trips_refuses_a_goto_outside_holds_then_returns_on_breach(flying_service):
     svc = flying_service
-    texts, measured = [], {}
+    texts, types, measured = [], {}, {}
 
     async def fly():
         async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
@@ -78,6 +80,7 @@ def test_mavsdk_geofence_round_trips_refuses_a_goto_outside_holds_then_returns_o
             async def listen():
                 async for s in tel.subscribe_status_text():
                     texts.append(s.text)
+                    types[s.text] = s.type.name
             listener = asyncio.ensure_future(listen())
             home = await _first(tel.subscribe_position(), 5)
             points = [Point(*_latlon(home, n, e)) for n, e in FENCE_NE_M]
@@ -123,6 +126,7 @@ def test_mavsdk_geofence_round_trips_refuses_a_goto_outside_holds_then_returns_o
           f"{x_rtl_max - NORTH_EDGE_M:.3f} m")
     breached = [t for t in texts if "geofence breached" in t]
     assert len(breached) == 2 and breached[0].endswith("; holding") and breached[1].endswith("; RTL"), texts
+    assert {types[t] for t in breached} == {"CRITICAL"}  # as PX4's mavlink_log_critical: shown at once
     assert NORTH_EDGE_M - 0.5 < x_hold and x_max < NORTH_EDGE_M + 2.0 and abs(x_end - x_max) < 1.0
     assert x_rtl_max < NORTH_EDGE_M + 2.0
     s = svc.sim.truth.state
