@@ -67,6 +67,7 @@ def _north_after(svc, t0: float) -> np.ndarray:
     return np.array([r.truth[0] for r in list(svc.loop.history) if r.t_s >= t0])
 
 
+@pytest.mark.parametrize("flying_service", ["ideal", "realistic"], indirect=True)  # realistic: delay, lag, GPS delay, wind
 def test_mavsdk_geofence_round_trips_refuses_a_goto_outside_holds_then_returns_on_breach(flying_service):
     svc = flying_service
     texts, types, measured = [], {}, {}
