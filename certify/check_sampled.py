@@ -24,7 +24,8 @@ from rossgc_mav.core.vehicle import N_INPUT, N_STATE, Vehicle
 from .check import CheckReport
 from .sampled import INTEGRATED, Timing, lift, worst_linear_nn
 from .sampled_bounds import centres, jacobian_bounds
-from .sampled_lmi import EIG_MARGIN2, build_problem, decrease_matrix, region_functionals, zeta_scales
+from .sampled import norm_weights
+from .sampled_lmi import EIG_MARGIN2, build_problem, decrease_matrix, max_state_norm, region_functionals, zeta_scales
 from .sampled_pipeline import Region, drift_bound, motor_margin
 
 __all__ = ["check_sampled_certificate"]
@@ -82,8 +83,8 @@ def _step(model, lif, z, u_nn, alpha):
     return np.concatenate(parts, axis=1)
 
 
-def _worst_next(model, lif, P, z, alpha, L):
-    """z_{k+1} under the worst u_NN with |u| <= L |s|. For d >= 1 u enters only q_1 (the command
+def _worst_next(model, lif, P, z, alpha, L, w_s):
+    """z_{k+1} under the worst u_NN with |u| <= L |w_s * s| (w_s: the state norm's weights). For d >= 1 u enters only q_1 (the command
     starts acting d periods later), so with w = z_{k+1}(u = 0), V = V(w) + 2 g.u + u^T W u
     (g = (P w)_q1, W = P_q1q1): convex in u, maximal on the sphere |u| = rho at u = (lam I - W)^-1 g
     with lam > lambda_max(W) (bisection on lam). d = 0 is not handled in closed form (refused)."""
@@ -91,7 +92,7 @@ def _worst_next(model, lif, P, z, alpha, L):
     if L == 0:
         return w
     q1 = lif.sl("q1")
-    rho = L * np.linalg.norm(z[:, :N], axis=1)
+    rho = L * np.linalg.norm(z[:, :N] * w_s, axis=1)
     W = P[q1, q1]
     g = (w @ P)[:, q1]
     lo = np.full(len(z), np.linalg.eigvalsh(W).max() + 1e-12)
@@ -127,6 +128,7 @@ def check_sampled_certificate(cert: SampledCertificate, n_samples: int = 200_000
     model = QuadModel.from_vehicle(veh)
     K, Ki, P, c, L = cert.nominal_gain, cert.integral_gain, cert.P, cert.level, cert.lipschitz_bound
     timing = _timing(cert)
+    w_s = norm_weights(cert.state_scale)
     if timing.delay_periods == 0:
         raise ValueError("check: a schema-2 certificate with delay_periods = 0 has no closed-form worst u_NN here")
     rng = np.random.default_rng(seed)
@@ -155,7 +157,8 @@ def check_sampled_certificate(cert: SampledCertificate, n_samples: int = 200_000
     zs = np.array(ex["z_scale"], float)
     mult = ex["multipliers"]
     try:
-        prob = build_problem(lif, b, L, zs, remainder_norm=str(ex.get("remainder", {}).get("norm", "si")))
+        prob = build_problem(lif, b, L, zs, remainder_norm=str(ex.get("remainder", {}).get("norm", "si")),
+                             state_scale=cert.state_scale)
         lam = np.array(mult["lambda"], float)
         if lam.shape != (prob.n_e + 1,) or np.any(lam < 0) or float(mult["gamma"]) < 0:
             raise ValueError(f"multipliers: expected {prob.n_e + 1} lambdas >= 0 and gamma >= 0")
@@ -173,18 +176,20 @@ def check_sampled_certificate(cert: SampledCertificate, n_samples: int = 200_000
     A_reg, b_reg, names = region_functionals(lif, reg.angle_rad, reg.yaw_rad, reg.rate_rad_s, reg.thrust_dev_N,
                                              model)
     Pinv = np.linalg.inv(P)
-    reach = np.sqrt(c * np.einsum("ij,jk,ik->i", A_reg, Pinv, A_reg)) + drift_bound(model, lif, P, reg, L)(c)
+    reach = (np.sqrt(c * np.einsum("ij,jk,ik->i", A_reg, Pinv, A_reg))
+             + drift_bound(model, lif, P, reg, L, cert.state_scale)(c))
     worst = int(np.argmax(reach / b_reg))
     rep.add("level_set_in_region", bool(np.all(reach <= b_reg)), worst=names[worst],
             worst_over_bound=float(reach[worst] / b_reg[worst]))
-    rs = np.sqrt(c * np.linalg.eigvalsh(Pinv[:N, :N]).max())
+    rs = np.sqrt(c) * max_state_norm(Pinv, cert.state_scale)  # largest |s|_W in the set
     cmd = np.sqrt(c * np.einsum("ij,jk,ik->i", lif.F, Pinv, lif.F)) + L * rs
     mm = motor_margin(model)
     rep.add("commands_within_motor_limits", bool(np.all(cmd <= mm)), worst_command_deviation_N=float(cmd.max()),
             margin_N=float(mm.min()), motor=int(np.argmax(cmd / mm)))
     say("(c) linear sampled-data counterexample search")
-    rho, G = worst_linear_nn(model, K, Ki, timing, L, seed=seed)
-    rep.add("no_sampled_linear_counterexample", rho < 1.0, spectral_radius=rho, norm_G=float(np.linalg.norm(G, 2)))
+    rho, G = worst_linear_nn(model, K, Ki, timing, L, seed=seed, state_scale=cert.state_scale)
+    rep.add("no_sampled_linear_counterexample", rho < 1.0, spectral_radius=rho,
+            norm_G=float(np.linalg.norm(G / w_s, 2)))
     if rho >= 1.0:
         rep.counterexample = G
     say("(d) one period of the nonlinear model from the level set")
@@ -196,7 +201,7 @@ def check_sampled_certificate(cert: SampledCertificate, n_samples: int = 200_000
     for chunk in np.array_split(np.arange(n_samples), max(1, n_samples // 20_000)):
         z = Z[chunk]
         a = np.where(rng.random((len(z), 4)) < 0.5, alo, ahi)
-        z1 = _worst_next(model, lif, P, z, a, L)
+        z1 = _worst_next(model, lif, P, z, a, L, w_s)
         rel = (np.einsum("ni,ij,nj->n", z1, P, z1) - V0[chunk]) / V0[chunk]
         worst_rel = max(worst_rel, float(rel.max()))
         A_all.append((rel, z, a))
@@ -211,7 +216,7 @@ def check_sampled_certificate(cert: SampledCertificate, n_samples: int = 200_000
         scale = np.sqrt(np.maximum(np.einsum("ni,ij,nj->n", z2, P, z2) / c, 1.0))
         z2 /= scale[:, None]
         v2 = np.einsum("ni,ij,nj->n", z2, P, z2)
-        z1 = _worst_next(model, lif, P, z2, a, L)
+        z1 = _worst_next(model, lif, P, z2, a, L, w_s)
         r2 = (np.einsum("ni,ij,nj->n", z1, P, z1) - v2) / v2
         better = r2 > best
         z[better], best[better] = z2[better], r2[better]

@@ -51,6 +51,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="--sampled: shape the level set inside this share of the region's rate bound and keep "
                         "the rotor and command torques small enough for one period's drift to fit the rest "
                         "(default: the set inside 90 %% of the angle and rate bounds, torques not shaped)")
+    p.add_argument("--state-norm", metavar="pos,ang,vel,rate",
+                   help="--sampled: measure L in the weighted state norm ||s / scale||_2 with these scales [m, rad, "
+                        "m/s, rad/s] (e.g. 0.2,0.1,0.3,0.5: L in N per typical deviation, the same whatever units a "
+                        "policy's input uses) instead of the SI 2-norm (default)")
     p.add_argument("--gains-out", help="vehicle TOML written by --design-gains (default: vehicles/<name>-codesign.toml)")
     p.add_argument("--out", required=True, help="certificate JSON to write")
 

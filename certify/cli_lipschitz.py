@@ -1,5 +1,6 @@
 """``rossgc lipschitz policies/NAME.npz [--json]``: every Lipschitz estimate of a policy file,
-the paper's Table 5 (inf-norm product vs LipSDP) with the tighter and the lower bounds beside it.
+the paper's Table 5 (inf-norm product vs LipSDP) with the tighter and the lower bounds beside it,
+all in the policy's own state norm (its ``state_scale``, or the SI 2-norm).
 
 Exit status: 0 fine; 1 the file's stored lipschitz_lipsdp is below what LipSDP-Neuron gives now
 (the stored bound is not reproducible) or the policy does not meet --certificate; 2 bad input.
@@ -10,8 +11,10 @@ import json
 import sys
 import time
 
-from rossgc_mav.artifacts.certificate import CertificateError, load_certificate
-from rossgc_mav.artifacts.policy import PolicyError, check_against_certificate, load_policy
+from rossgc_mav.artifacts.certificate import CertificateError
+from rossgc_mav.artifacts.policy import (PolicyError, check_against_certificate, describe_norm, load_policy,
+                                        weights_in_norm)
+from rossgc_mav.artifacts.sampled_certificate import load_any_certificate
 
 from .lipschitz import (LipschitzError, eclipse_fast, inf_norm_product, sampled_lower_bound, solve_lipsdp_neuron,
                         spectral_product)
@@ -26,12 +29,15 @@ def add_arguments(p) -> None:
                    help="half-width of the state box sampled for the lower bound (SI units, default 10)")
     p.add_argument("--samples", type=int, default=4096, help="random states for the lower bound (default 4096)")
     p.add_argument("--certificate", default=None,
-                   help="also check the policy against this certificate (its L and sha256)")
+                   help="also check the policy against this certificate, schema 1 or 2 (its norm, L and sha256)")
 
 
 def estimates(policy, box: float = 10.0, samples: int = 4096) -> dict:
-    """All estimates of a loaded policy: {name: (value, seconds)}."""
-    W, b = list(policy.weights), list(policy.biases)
+    """All estimates of a loaded policy in its state norm: {name: (value, seconds)}. The lower bound
+    samples the SI box [-box, box]."""
+    W, b = weights_in_norm(policy.weights, policy.state_scale), list(policy.biases)
+    if policy.state_scale is not None:
+        box = box / policy.state_scale  # the net's input is y = s / state_scale
     out = {}
     for name, f in (("inf_norm_product", lambda: inf_norm_product(W)),
                     ("spectral_product", lambda: spectral_product(W)),
@@ -49,9 +55,10 @@ def run(args) -> int:
         policy = load_policy(args.policy)
         L_cert = cert_ok = None
         if args.certificate:
-            L_cert = load_certificate(args.certificate).lipschitz_bound
+            cert = load_any_certificate(args.certificate)
+            L_cert = cert.lipschitz_bound
             try:
-                check_against_certificate(policy, args.certificate, L_cert)
+                check_against_certificate(policy, args.certificate, L_cert, getattr(cert, "state_scale", None))
                 cert_ok = True
             except PolicyError as e:
                 cert_ok = str(e)
@@ -65,6 +72,8 @@ def run(args) -> int:
     doc = {
         "policy": args.policy,
         "layers": list(policy.layer_sizes),
+        "norm": describe_norm(policy.state_scale),
+        "state_scale": None if policy.state_scale is None else policy.state_scale.tolist(),
         **{k: (v.lipschitz if k == "lipsdp_neuron" else v) for k, (v, _) in est.items()},
         "seconds": {k: s for k, (_, s) in est.items()},
         "lipsdp_gap": sdp.gap if sdp.gap < float("inf") else None,  # None: fell back to the start point
@@ -86,6 +95,7 @@ def run(args) -> int:
 
 def _table(doc: dict, est: dict, cert_ok) -> None:
     print(f"{doc['policy']}: layers {'-'.join(map(str, doc['layers']))}, scale {doc['scale']:.6g}")
+    print(f"  norm: {doc['norm']}")
     rows = [("inf-norm product (l_inf, original ROSS-GC)", "inf_norm_product"),
             ("spectral-norm product", "spectral_product"),
             ("ECLipsE-Fast", "eclipse_fast"),

@@ -15,9 +15,10 @@ from rossgc_mav.core.vehicle import Vehicle
 
 from .check_sampled import check_sampled_certificate
 from .lqi import dlqi_gain, parse_numbers, parse_weights
-from .sampled_pipeline import Region, certificate_from_outcome, certify_sampled
+from .sampled import state_scale_from_groups
+from .sampled_pipeline import Region, certificate_from_outcome, certify_sampled, norm_text
 
-__all__ = ["run_sampled", "parse_region"]
+__all__ = ["run_sampled", "parse_region", "parse_state_norm"]
 
 
 def parse_region(text: str | None, vehicle: Vehicle) -> Region:
@@ -30,6 +31,14 @@ def parse_region(text: str | None, vehicle: Vehicle) -> Region:
     return Region(*vals)
 
 
+def parse_state_norm(text: str | None) -> np.ndarray | None:
+    """'pos,ang,vel,rate' [m, rad, m/s, rad/s] -> (12,) state_scale; None: the SI 2-norm."""
+    if text is None:
+        return None
+    return state_scale_from_groups(*parse_numbers(text, ("pos_m", "ang_rad", "vel_m_s", "rate_rad_s"),
+                                                  "--state-norm", (4,)))
+
+
 def _options(args: argparse.Namespace) -> str:
     """The certify options besides the weights that shape the certificate, as typed (for the source line)."""
     out = ""
@@ -39,6 +48,8 @@ def _options(args: argparse.Namespace) -> str:
         out += f" --remainder-norm {args.remainder_norm}"
     if getattr(args, "rate_room", None) is not None:
         out += f" --rate-room {args.rate_room:g}"
+    if getattr(args, "state_norm", None):
+        out += f" --state-norm {args.state_norm}"
     return out
 
 
@@ -50,6 +61,7 @@ def run_sampled(args: argparse.Namespace, vehicle: Vehicle) -> int:
         region = parse_region(args.region, vehicle)
         weights = parse_weights(args.lqr_weights) if args.lqr_weights else None
         rate_room = getattr(args, "rate_room", None)
+        state_scale = parse_state_norm(getattr(args, "state_norm", None))
         if rate_room is not None and not 0.0 < rate_room < 1.0:
             raise ValueError(f"--rate-room must be in (0, 1), found {rate_room:g}")
     except ValueError as e:
@@ -66,7 +78,8 @@ def run_sampled(args: argparse.Namespace, vehicle: Vehicle) -> int:
         K = nominal_gain(vehicle)
         Ki = None if vehicle.integral_gain is None else np.array(vehicle.integral_gain)
     out = certify_sampled(vehicle, K, Ki, region, progress=lambda m: print(m, file=sys.stderr),
-                          remainder_norm=getattr(args, "remainder_norm", "si"), rate_room=rate_room)
+                          remainder_norm=getattr(args, "remainder_norm", "si"), rate_room=rate_room,
+                          state_scale=state_scale)
     if out.refused:
         print(f"rossgc certify: {out.refused}; nothing written", file=sys.stderr)
         return 1
@@ -78,7 +91,8 @@ def run_sampled(args: argparse.Namespace, vehicle: Vehicle) -> int:
     cert = type(cert)(**{**cert.__dict__, "verified": rep.passed, "extra": {**cert.extra, "check": rep.items}})
     cert.save(args.out)
     ext = out.level_info["extent_s"]
-    print(f"L = {out.L:.4g} (decrease LMI feasible up to {out.L_margin:.4g}); level set reaches "
+    print(f"L = {out.L:.4g} (decrease LMI feasible up to {out.L_margin:.4g}; norm: {norm_text(state_scale)}); "
+          "level set reaches "
           f"±{min(ext[:3]):.3g} m position, ±{min(ext[3:5]):.3g} rad roll/pitch, ±{ext[5]:.3g} rad yaw, "
           f"±{min(ext[6:9]):.3g} m/s, ±{min(ext[9:12]):.3g} rad/s (limited by {out.level_info['binding']}); "
           f"timing {vehicle.control_period_s:g} s, {vehicle.actuation_delay_periods} periods delay, "

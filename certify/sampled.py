@@ -27,11 +27,25 @@ from rossgc_mav.core.model import QuadModel
 from rossgc_mav.core.vehicle import INTEGRATED, N_INPUT, N_STATE
 
 
-__all__ = ["INTEGRATED", "Lifted", "Timing", "lift", "small_gain_limit", "spectral_radius", "timing_of",
-           "worst_linear_nn", "zoh"]
+__all__ = ["INTEGRATED", "Lifted", "Timing", "lift", "norm_weights", "small_gain_limit", "spectral_radius",
+           "state_scale_from_groups", "timing_of", "worst_linear_nn", "zoh"]
 
 N, NU = N_STATE, N_INPUT
 WIDTH_TOL = 1e-12
+
+
+def state_scale_from_groups(pos_m: float, ang_rad: float, vel_m_s: float, rate_rad_s: float) -> np.ndarray:
+    """(12,) state_scale of the weighted state norm ||s / state_scale||_2 from one scale per group
+    (x y z; phi theta psi; vx vy vz; p q r), each > 0."""
+    vals = np.array([pos_m, ang_rad, vel_m_s, rate_rad_s], float)
+    if not np.all(np.isfinite(vals) & (vals > 0)):
+        raise ValueError(f"state norm scales must be > 0 [m, rad, m/s, rad/s], found {vals.tolist()}")
+    return np.repeat(vals, 3)
+
+
+def norm_weights(state_scale: np.ndarray | None) -> np.ndarray:
+    """(12,) w with ||s||_W = ||w * s||_2: 1 / state_scale, or ones (the SI 2-norm) for None."""
+    return np.ones(N) if state_scale is None else 1.0 / np.asarray(state_scale, float)
 
 
 @dataclass(frozen=True)
@@ -180,46 +194,48 @@ def spectral_radius(model: QuadModel, K, Ki, timing: Timing, G: np.ndarray | Non
 
 
 def worst_linear_nn(model: QuadModel, K, Ki, timing: Timing, L: float, restarts: int = 12, iters: int = 120,
-                    seed: int = 0) -> tuple[float, np.ndarray]:
-    """(largest spectral radius found, its G (4, 12)) over linear u_NN = G s with ||G||_2 = L:
-    projected gradient ascent of the dominant |eigenvalue| from random starts and from G = 0's
-    dominant direction. A value >= 1 is a counterexample to any stability claim at that L."""
+                    seed: int = 0, state_scale: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+    """(largest spectral radius found, its G (4, 12)) over linear u_NN = G s with ||G diag(state_scale)||_2 = L
+    (L in the weighted state norm; ||G||_2 = L for None): projected gradient ascent of the dominant
+    |eigenvalue| from random starts. A value >= 1 is a counterexample to any stability claim at that L."""
     lif = lift(model, K, Ki, timing)
+    w = norm_weights(state_scale)
     rng = np.random.default_rng(seed)
     E = np.eye(N, lif.nz)
     best = (spectral_radius(model, K, Ki, timing), np.zeros((NU, N)))
     if L <= 0:
         return best
     for _ in range(restarts):
-        G = rng.normal(size=(NU, N))
+        G = rng.normal(size=(NU, N))  # G' = G diag(state_scale), the search variable
         G *= L / np.linalg.norm(G, 2)
         step = 0.2 * L
         for _ in range(iters):
-            ev, Vr = np.linalg.eig(_closed(lif, G))
+            ev, Vr = np.linalg.eig(_closed(lif, G * w))
             i = int(np.argmax(np.abs(ev)))
             W = np.linalg.inv(Vr)  # rows: left eigenvectors with W Vr = I
             # d lambda = w dA x (w = W[i], x = Vr[:, i], w x = 1), so d|lambda|/dA_jk = Re(conj(lambda) w_j x_k) / |lambda|
             grad_A = np.real(np.conj(ev[i]) / abs(ev[i]) * np.outer(W[i], Vr[:, i]))
-            grad = lif.B.T @ grad_A @ E.T
+            grad = (lif.B.T @ grad_A @ E.T) * w
             G = G + step * grad / max(np.linalg.norm(grad), 1e-12)
             G *= L / max(np.linalg.norm(G, 2), 1e-12)
             step *= 0.97
-        val = spectral_radius(model, K, Ki, timing, G)
+        val = spectral_radius(model, K, Ki, timing, G * w)
         if val > best[0]:
-            best = (val, G.copy())
+            best = (val, G * w)
     return best
 
 
-def small_gain_limit(model: QuadModel, K, Ki, timing: Timing, n_grid: int = 800) -> tuple[float, float]:
+def small_gain_limit(model: QuadModel, K, Ki, timing: Timing, n_grid: int = 800,
+                     state_scale: np.ndarray | None = None) -> tuple[float, float]:
     """(1 / peak gain, frequency of the peak [rad per period]) of the lifted hover loop from u_NN [N]
-    to s [SI]: max over the unit circle of sigma_max(E (e^{jw} I - A)^-1 B), on a log grid refined
+    to s [SI, or s / state_scale in the weighted norm]: max over the unit circle of sigma_max(E (e^{jw} I - A)^-1 B), on a log grid refined
     around its peak. With a quadratic V and |u_NN| <= L |s| the one-period decrease at the centre
     alone needs L below this (bounded-real lemma: the S-procedure with one constraint is lossless),
     so no schema-2 certificate of this gain can exceed it. 0 when the loop is unstable."""
     lif = lift(model, K, Ki, timing)
     if np.abs(np.linalg.eigvals(lif.A)).max() >= 1.0:
         return 0.0, 0.0
-    E, I = np.eye(N, lif.nz), np.eye(lif.nz)
+    E, I = norm_weights(state_scale)[:, None] * np.eye(N, lif.nz), np.eye(lif.nz)
 
     def gain(w: float) -> float:
         return float(np.linalg.svd(E @ np.linalg.solve(np.exp(1j * w) * I - lif.A, lif.B), compute_uv=False)[0])

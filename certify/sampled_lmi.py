@@ -5,9 +5,10 @@ the sector bounds hold.
 zeta = [z (nz); u_NN (4); omega (one per uncertain state row); r (12)], z_{k+1} = G zeta, z_k = S zeta.
 With V(z) = z^T P z:
     H = G^T P G - (1 - kappa) S^T P S + sum_e lambda_e ([z; u]^T Q_e [z; u] - omega_e^2)
-        + lambda_r ([z; u]^T R [z; u] - |r|^2) + gamma (L^2 |s|^2 - |u_NN|^2)
+        + lambda_r ([z; u]^T R [z; u] - |r|^2) + gamma (L^2 |s|_W^2 - |u_NN|^2)
 (Q_e, R: :func:`build_problem`). H <= 0 gives V(z_{k+1}) <= (1 - kappa) V(z_k) for every zeta the
-constraints allow (S-procedure). The solver works on H / h in scaled units (:func:`zeta_scales`)
+constraints allow (S-procedure); |s|_W is the state norm L is measured in (the SI 2-norm, or
+||s / state_scale||_2: :func:`certify.sampled.norm_weights`). The solver works on H / h in scaled units (:func:`zeta_scales`)
 with G - S expanded, so that the O(1) parts of G^T P G and S^T P S never cancel in floating point.
 """
 from __future__ import annotations
@@ -21,11 +22,11 @@ import numpy as np
 from rossgc_mav.core.vehicle import N_INPUT, N_STATE
 
 from .bounds import SectorBounds
-from .sampled import Lifted
+from .sampled import Lifted, norm_weights
 from .sampled_bounds import deviation_bound, remainder_bound
 
 __all__ = ["SampledProblem", "SampledResult", "build_problem", "decrease_matrix", "region_functionals",
-           "EIG_MARGIN2", "region_matrix", "solve_margin", "solve_sampled", "sampled_level", "zeta_scales"]
+           "EIG_MARGIN2", "max_state_norm", "region_matrix", "solve_margin", "solve_sampled", "sampled_level", "zeta_scales"]
 
 N, NU = N_STATE, N_INPUT
 WIDTH_TOL = 1e-12
@@ -46,6 +47,7 @@ class SampledProblem:
     eps_T: float
     kappa: float = KAPPA
     r_weight: np.ndarray | None = None  # (12,): the QC bounds sum_i r_weight_i r_i^2 (None: all ones)
+    state_scale: np.ndarray | None = None  # (12,): L from ||s / state_scale||_2 (None: the SI 2-norm)
 
     @property
     def nz(self) -> int:
@@ -81,7 +83,7 @@ class SampledProblem:
             Q[k + e, k + e] = -1.0
             ent.append(Q)
         Es = np.zeros((N, dim))
-        Es[:, :N] = np.eye(N)
+        Es[:, :N] = np.diag(norm_weights(self.state_scale))
         Eu = np.zeros((NU, dim))
         Eu[:, nz:nz + NU] = np.eye(NU)
         R = np.zeros((dim, dim))
@@ -90,16 +92,17 @@ class SampledProblem:
         return ent + [R], self.L ** 2 * Es.T @ Es - Eu.T @ Eu
 
 
-def _typical(z_scale: np.ndarray, L: float) -> np.ndarray:
-    """Typical sizes of [z; u_NN]: z_scale, and L |z_scale_s| for u_NN."""
-    return np.r_[z_scale, np.full(NU, max(L, 1e-3) * np.linalg.norm(z_scale[:N]))]
+def _typical(z_scale: np.ndarray, L: float, state_scale: np.ndarray | None = None) -> np.ndarray:
+    """Typical sizes of [z; u_NN]: z_scale, and L |z_scale_s|_W for u_NN."""
+    return np.r_[z_scale, np.full(NU, max(L, 1e-3) * np.linalg.norm(norm_weights(state_scale) * z_scale[:N]))]
 
 
 REMAINDER_NORMS = ("si", "z_scale")
 
 
 def build_problem(lifted: Lifted, bounds: SectorBounds, L: float, z_scale: np.ndarray,
-                  kappa: float = KAPPA, remainder_norm: str = "si") -> SampledProblem:
+                  kappa: float = KAPPA, remainder_norm: str = "si",
+                  state_scale: np.ndarray | None = None) -> SampledProblem:
     """The QC data of the lifted loop from structured bounds (12, 16) with channels: one omega_i
     per uncertain state row (the first-order deviation of that row over the period), and the
     remainder vector r.
@@ -113,7 +116,8 @@ def build_problem(lifted: Lifted, bounds: SectorBounds, L: float, z_scale: np.nd
     z_scale (only the tightness depends on it). The remainder: ||r|| <= eps_s |s| + eps_T (|T| + |v|)
     (:func:`certify.sampled_bounds.remainder_bound`), squared by Cauchy-Schwarz into R; the norms are
     the SI 2-norm (remainder_norm "si") or the 2-norm in z_scale units ("z_scale": ||x / z_scale||,
-    which does not mix m, rad and N; sound for any positive scale, like a multiplier)."""
+    which does not mix m, rad and N; sound for any positive scale, like a multiplier). state_scale: the
+weighted state norm of the NN constraint (:class:`SampledProblem`)."""
     h = lifted.timing.period_s
     ca, cb = lifted.timing.lag_weights
     rad = 0.5 * (bounds.hi - bounds.lo)
@@ -154,7 +158,7 @@ def build_problem(lifted: Lifted, bounds: SectorBounds, L: float, z_scale: np.nd
     EV = lifted.V / d[N:, None]
     kr = eps_s + 2 * eps_T
     rem = kr * (eps_s * Es.T @ Es + eps_T * (ET.T @ ET + EV.T @ EV))
-    typ = _typical(z_scale, L)
+    typ = _typical(z_scale, L, state_scale)
     forms, rows = [], []
     for i in range(N):
         qs = [Q for Q in parts[i] if np.any(Q)]
@@ -165,7 +169,8 @@ def build_problem(lifted: Lifted, bounds: SectorBounds, L: float, z_scale: np.nd
         forms.append(t.sum() * sum(Q / tj for Q, tj in zip(qs, t)))
         rows.append(i)
     return SampledProblem(lifted, float(L), np.array(rows, dtype=int), np.array(forms), rem, eps_s, eps_T, kappa,
-                          None if remainder_norm == "si" else d[:N] ** -2.0)
+                          None if remainder_norm == "si" else d[:N] ** -2.0,
+                          None if state_scale is None else np.asarray(state_scale, float))
 
 
 def decrease_matrix(prob: SampledProblem, P, lam, gamma) -> np.ndarray:
@@ -211,7 +216,7 @@ def zeta_scales(prob: SampledProblem, z_scale: np.ndarray) -> np.ndarray:
     """(dim,) units of zeta in the SDP: z_scale for z, L |z_scale_s| for u_NN, and for each omega and
     the remainder the size their bound allows at that z (conditioning only; the re-assembly and the
     certificate use SI)."""
-    typ = _typical(z_scale, prob.L)
+    typ = _typical(z_scale, prob.L, prob.state_scale)
     t2 = typ ** 2  # independent coordinates of typical size: E[form] = sum_j typ_j^2 form_jj
     om = np.sqrt(np.maximum(np.einsum("j,ejj->e", t2, prob.forms), 0.0))
     r = np.sqrt(max(t2 @ np.diag(prob.rem), 0.0) / N)
@@ -324,25 +329,32 @@ def region_functionals(lifted: Lifted, angle_half, yaw_half, rate_half, thrust_d
     return np.array(A), np.array(b), names
 
 
-def region_matrix(lifted: Lifted, A_reg, b_reg, motor_margin, L: float, beta: float = 0.5) -> np.ndarray:
+def region_matrix(lifted: Lifted, A_reg, b_reg, motor_margin, L: float, beta: float = 0.5,
+                  state_scale: np.ndarray | None = None) -> np.ndarray:
     """D with P >= D putting {z^T P z <= 1} inside every slab |a . z| <= b, every command's
-    F_i z within beta m_i and |s| within (1 - beta) min(m) / L (so |u_NN| fits the rest)."""
+    F_i z within beta m_i and |s|_W within (1 - beta) min(m) / L (so |u_NN| fits the rest)."""
     nz = lifted.nz
     D = sum(np.outer(a, a) / bb ** 2 for a, bb in zip(A_reg, b_reg))
     D = D + sum(np.outer(Fi, Fi) / (beta * mi) ** 2 for Fi, mi in zip(lifted.F, motor_margin))
     Es = np.zeros((nz, nz))
-    Es[:N, :N] = np.eye(N)
+    Es[:N, :N] = np.diag(norm_weights(state_scale) ** 2)
     return D + (L / ((1 - beta) * np.min(motor_margin))) ** 2 * Es
 
 
+def max_state_norm(Pinv: np.ndarray, state_scale: np.ndarray | None = None) -> float:
+    """max |s|_W over {z^T P z <= 1} (Pinv = P^-1): what |u_NN| <= L |s|_W can reach there, per L."""
+    w = norm_weights(state_scale)
+    return float(np.sqrt(np.linalg.eigvalsh(w[:, None] * Pinv[:N, :N] * w[None, :]).max()))
+
+
 def sampled_level(lifted: Lifted, P: np.ndarray, L: float, A_reg, b_reg, names, motor_margin,
-                  drift) -> tuple[float, dict]:
+                  drift, state_scale: np.ndarray | None = None) -> tuple[float, dict]:
     """Largest c with {z^T P z <= c} inside the region shrunk by what one period can add
     (drift(c) -> (k,) per functional, in its units) and every command within motor_margin
-    (closed form: max over the ellipsoid of F_i z plus L times max |s|). Bisection on c."""
+    (closed form: max over the ellipsoid of F_i z plus L times max |s|_W). Bisection on c."""
     Pinv = np.linalg.inv(P)
     reach_a = np.sqrt(np.einsum("ij,jk,ik->i", A_reg, Pinv, A_reg))  # max a.z per sqrt(c)
-    rs = float(np.sqrt(np.linalg.eigvalsh(Pinv[:N, :N]).max()))
+    rs = max_state_norm(Pinv, state_scale)
     reach_F = np.sqrt(np.einsum("ij,jk,ik->i", lifted.F, Pinv, lifted.F)) + L * rs
     c_mot = float(np.min((motor_margin / reach_F) ** 2)) * (1 - 1e-9)  # strictly inside: no round-off
 

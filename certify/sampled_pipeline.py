@@ -15,8 +15,8 @@ from rossgc_mav.core.vehicle import N_INPUT, N_STATE, Vehicle
 from .bounds import SectorBounds
 from .sampled import Lifted, lift, spectral_radius, timing_of
 from .sampled_bounds import centres, jacobian_bounds
-from .sampled_lmi import (SampledResult, build_problem, region_functionals, region_matrix, sampled_level,
-                          solve_margin, solve_sampled)
+from .sampled_lmi import (SampledResult, build_problem, max_state_norm, region_functionals, region_matrix,
+                          sampled_level, solve_margin, solve_sampled)
 
 __all__ = ["Region", "SampledOutcome", "certify_sampled", "drift_bound", "motor_margin", "torque_functionals", "z_scale"]
 
@@ -68,7 +68,8 @@ def torque_functionals(model: QuadModel, lif: Lifted, region: Region, rate_room:
     return np.array(A), np.array(b)
 
 
-def drift_bound(model: QuadModel, lif: Lifted, P: np.ndarray, region: Region, L: float):
+def drift_bound(model: QuadModel, lif: Lifted, P: np.ndarray, region: Region, L: float,
+                state_scale: np.ndarray | None = None):
     """drift(c) -> (k,): how far one period can move each region functional from its value at
     the sample (only the angles and rates drift; thrusts and commands are bounded directly).
 
@@ -82,7 +83,7 @@ def drift_bound(model: QuadModel, lif: Lifted, P: np.ndarray, region: Region, L:
     Pinv = np.linalg.inv(P)
     M = model.M
     held = lif.V[:, :lif.nz]  # held command as a map of z (+ u_NN when d = 0)
-    nn = L * np.sqrt(np.linalg.eigvalsh(Pinv[:N, :N]).max()) if d == 0 else 0.0  # max |u_NN| over the set
+    nn = L * max_state_norm(Pinv, state_scale) if d == 0 else 0.0  # max |u_NN| over the set
     reach = []
     for k in (1, 2, 3):
         aT = np.zeros(lif.nz)
@@ -113,6 +114,7 @@ class SampledOutcome:
     refused: str | None = None  # why nothing was certified
     spectral_radius: float = float("nan")
     L_margin: float = 0.0  # largest L whose decrease LMI alone is feasible (the shaped set may use less)
+    state_scale: np.ndarray | None = None  # the weighted state norm L is measured in (None: SI)
 
 
 def z_scale(lif: Lifted, region: Region, model: QuadModel) -> np.ndarray:
@@ -124,7 +126,7 @@ def z_scale(lif: Lifted, region: Region, model: QuadModel) -> np.ndarray:
 
 def certify_sampled(vehicle: Vehicle, K: np.ndarray, Ki: np.ndarray | None, region: Region, L_max: float = 2.0,
                     L_min: float = 0.01, iters: int = 6, progress=None, remainder_norm: str = "si",
-                    rate_room: float | None = None) -> SampledOutcome:
+                    rate_room: float | None = None, state_scale: np.ndarray | None = None) -> SampledOutcome:
     """The largest L whose one-period decrease LMI is feasible (bisection in log L on [L_min, L_max],
     :func:`certify.sampled_lmi.solve_margin`), then the level set: shaped for size at that L (or at
     0.7, 0.5, 0.35 of it when the shaped solve fails), else the margin solve's own P. remainder_norm:
@@ -132,12 +134,14 @@ def certify_sampled(vehicle: Vehicle, K: np.ndarray, Ki: np.ndarray | None, regi
     the set inside DRIFT_ROOM of the angle and rate bounds; a number in (0, 1) shapes it inside that
     share of the rate bound and keeps the torques of the rotor thrusts and held commands small enough
     for one period's drift to fit the rest (:func:`torque_functionals`; a vehicle with a large angular
-    authority per newton needs it). Either way the level set is then sized with the full drift bound."""
+    authority per newton needs it). Either way the level set is then sized with the full drift bound.
+    state_scale: L from ||s / state_scale||_2 (:func:`certify.sampled.state_scale_from_groups`), None: SI."""
     model = QuadModel.from_vehicle(vehicle)
     timing = timing_of(vehicle)
     say = progress or (lambda m: None)
     out = SampledOutcome(None, None, 0.0, 0.0, {}, region, None,
-                         spectral_radius=spectral_radius(model, K, Ki, timing))
+                         spectral_radius=spectral_radius(model, K, Ki, timing),
+                         state_scale=None if state_scale is None else np.asarray(state_scale, float))
     if timing.delay_periods == 0:  # u_NN(s_k) would act within the period of s_k: not the lifted form here
         out.refused = ("actuation_delay_periods = 0: the schema-2 certificate (and its checker's closed-form "
                        "worst u_NN) covers loops whose command acts at least one period after its state")
@@ -156,7 +160,7 @@ def certify_sampled(vehicle: Vehicle, K: np.ndarray, Ki: np.ndarray | None, regi
     mm = motor_margin(model)
 
     def problem(L):
-        return build_problem(lif, b, L, zs, remainder_norm=remainder_norm)
+        return build_problem(lif, b, L, zs, remainder_norm=remainder_norm, state_scale=state_scale)
 
     def record(step, L, res):
         out.history.append({"step": step, "L": float(L), "feasible": res.feasible, "solve_s": res.solve_s})
@@ -192,20 +196,30 @@ def certify_sampled(vehicle: Vehicle, K: np.ndarray, Ki: np.ndarray | None, regi
         L = lo * k
         b_shape = b_reg * shrink if rate_room is None else np.r_[b_reg * shrink, b_t]
         r = record("shaped", L, solve_sampled(problem(L),
-                                              region_matrix(lif, A_shape, b_shape, mm, L), zs,
+                                              region_matrix(lif, A_shape, b_shape, mm, L, state_scale=state_scale), zs,
                                               weights=SHAPE_WEIGHTS))
         if r.feasible:
             candidates.append((L, r, "shaped"))
             break
     candidates.append((lo, margin_res, "decrease margin"))
     L, res, how = candidates[0]
-    c, info = sampled_level(lif, res.P, L, A_reg, b_reg, names, mm, drift_bound(model, lif, res.P, region, L))
+    c, info = sampled_level(lif, res.P, L, A_reg, b_reg, names, mm,
+                            drift_bound(model, lif, res.P, region, L, state_scale), state_scale)
     out.lifted, out.result, out.L, out.level, out.bounds = lif, res, L, c, b
     out.level_info = {**info, "P_from": how}
     return out
 
 
-def assumptions(vehicle: Vehicle, timing, integral: bool) -> str:
+def norm_text(state_scale: np.ndarray | None) -> str:
+    """What L is measured in, in words."""
+    if state_scale is None:
+        return "the l2 norm of s in SI units (m, rad, m/s, rad/s)"
+    g = np.asarray(state_scale)[::3]
+    return (f"||s / state_scale||_2 with state_scale {g[0]:g} m, {g[1]:g} rad, {g[2]:g} m/s, {g[3]:g} rad/s "
+            "(position, attitude, velocity, rate; L: N per unit of that norm, the same in any units)")
+
+
+def assumptions(vehicle: Vehicle, timing, integral: bool, state_scale: np.ndarray | None = None) -> str:
     return (
         f"Loop as it runs: one control step every {timing.period_s:g} s on the sampled state (exact, no estimator), "
         f"the command held (zero-order hold) from {timing.delay_periods} periods after the state it answers, each "
@@ -216,8 +230,8 @@ def assumptions(vehicle: Vehicle, timing, integral: bool) -> str:
         "literal (total-thrust) alpha is the same loop about its shifted equilibrium when integral action is on, "
         "with the motor margins reduced accordingly (not part of this claim). "
         f"Control law u = hover + M^-1 (K s + K_i iota) + pi_NN(s), iota_(k+1) = iota_k + h (x, y, z, psi) error"
-        f"{'' if integral else ' (no integrators here)'}; pi_NN(0) = 0, l2-Lipschitz L from s [m, rad, m/s, rad/s] "
-        "to rotor thrust [N]. Route: V(z_(k+1)) <= (1 - kappa) V(z_k) on the lifted state by an S-procedure with "
+        f"{'' if integral else ' (no integrators here)'}; pi_NN(0) = 0, Lipschitz L from {norm_text(state_scale)} "
+        "to the l2 norm of the rotor thrust [N]. Route: V(z_(k+1)) <= (1 - kappa) V(z_k) on the lifted state by an S-procedure with "
         "sound interval secant bounds of the nonlinearity over the region (structured: alpha and the thrust tilt "
         "as scalar channels), T(t) an exact convex combination of T(0) and the held command, and a Groenwall "
         "bound of the rest of the period's flow (eps_s, eps_T)."
@@ -232,8 +246,7 @@ def certificate_from_outcome(vehicle: Vehicle, K, Ki, out: SampledOutcome):
     r, prob = out.result, out.result.problem
     extra = {
         "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "norm": "L is measured from the l2 norm of s in SI units (m, rad, m/s, rad/s) to the l2 norm of the "
-                "rotor-thrust deviation [N]",
+        "norm": f"L is measured from {norm_text(out.state_scale)} to the l2 norm of the rotor-thrust deviation [N]",
         "alpha_model": "thrust_deviation (alpha(t) arbitrary in the box)",
         "sector_lower": out.bounds.lo.tolist(), "sector_upper": out.bounds.hi.tolist(),
         "channels": [{"kind": ch.kind, "row": ch.row, "c": ch.c.tolist(), "lo": ch.lo, "hi": ch.hi}
@@ -251,4 +264,5 @@ def certificate_from_outcome(vehicle: Vehicle, K, Ki, out: SampledOutcome):
                               t.delay_periods, "motor_tau_s": t.motor_tau_s}, nominal_gain=np.asarray(K, float),
                               integral_gain=None if Ki is None else np.asarray(Ki, float), lipschitz_bound=out.L,
                               P=out.result.P, level=out.level, region=out.region.as_dict(),
-                              assumptions=assumptions(vehicle, t, Ki is not None), verified=False, extra=extra)
+                              assumptions=assumptions(vehicle, t, Ki is not None, out.state_scale), verified=False,
+                              extra=extra, state_scale=out.state_scale)

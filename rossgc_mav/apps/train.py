@@ -89,11 +89,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 # --- export -------------------------------------------------------------------------------
 
-def lipschitz_bounds(weights) -> tuple[float, float]:
-    """(LipSDP-Neuron l2 bound, inf-norm product) of a ReLU net (certify.lipschitz)."""
+def lipschitz_bounds(weights, state_scale: np.ndarray | None = None) -> tuple[float, float]:
+    """(LipSDP-Neuron l2 bound, inf-norm product) of a ReLU net (certify.lipschitz), in the state norm
+    ||s / state_scale||_2 (state_scale (12,) [SI units per unit]; None: the SI 2-norm)."""
     from certify.lipschitz import inf_norm_product, lipsdp_neuron
+    from rossgc_mav.artifacts.policy import weights_in_norm
 
-    return float(lipsdp_neuron(weights)), float(inf_norm_product(weights))
+    W = weights_in_norm(weights, state_scale)
+    return float(lipsdp_neuron(W)), float(inf_norm_product(W))
 
 
 def export_weights(sb3_policy, action_scale_N: float) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -314,10 +317,11 @@ def _default_certificate() -> Path:
 def scale_policy(policy_path: str | Path, certificate_path: str | Path, out: str | Path,
                  margin: float = 0.98) -> dict:
     """Multiply the last layer of a raw policy by s = min(1, margin * L* / L_LipSDP), recompute
-    LipSDP on the result and write it with the certificate's sha256. Raises ValueError (writes
-    nothing) if the scaled net's LipSDP bound still exceeds L*."""
+    LipSDP on the result and write it with the certificate's sha256. Both bounds are in the
+    certificate's state norm (its state_scale, written into the output; None: SI). Raises ValueError
+    (writes nothing) if the scaled net's LipSDP bound still exceeds L*."""
     from rossgc_mav.artifacts.certificate import file_sha256
-    from rossgc_mav.artifacts.policy import load_policy, save_policy
+    from rossgc_mav.artifacts.policy import load_policy, same_norm, save_policy
     from rossgc_mav.artifacts.sampled_certificate import load_any_certificate
 
     if not 0 < margin < 1:
@@ -334,19 +338,24 @@ def scale_policy(policy_path: str | Path, certificate_path: str | Path, out: str
         print(f"note: {policy_path} was trained on vehicle sha256 {str(raw.extra['vehicle_sha256'])[:12]}…, "
               f"{certificate_path} names {cert.vehicle_sha256[:12]}… (same nominal gain)", file=sys.stderr)
     L_star = cert.lipschitz_bound
-    s = min(1.0, margin * L_star / raw.lipschitz_lipsdp) if raw.lipschitz_lipsdp > 0 else 1.0
+    norm = getattr(cert, "state_scale", None)  # schema 1: always SI
+    # The raw file's stored bound is in its own norm; in another one it says nothing about L*.
+    L_raw = raw.lipschitz_lipsdp if same_norm(raw.state_scale, norm) else lipschitz_bounds(raw.weights, norm)[0]
+    s = min(1.0, margin * L_star / L_raw) if L_raw > 0 else 1.0
     W = [np.array(w) for w in raw.weights]
     b = [np.array(x) for x in raw.biases]
     W[-1], b[-1] = s * W[-1], s * b[-1]
-    L_new, L_inf = lipschitz_bounds(W)
+    L_new, L_inf = lipschitz_bounds(W, norm)
     if not L_new <= L_star:
         raise ValueError(f"scaled policy LipSDP bound {L_new:.6g} exceeds L* = {L_star:.6g} of {certificate_path}; "
                          "not exported (lower --margin)")
-    extra = {k: v for k, v in raw.extra.items()}
-    extra.update(raw_policy=str(policy_path), raw_lipschitz_lipsdp=raw.lipschitz_lipsdp, certificate_L=L_star)
+    extra = {k: v for k, v in raw.extra.items() if k != "state_scale"}
+    if norm is not None:
+        extra["state_scale"] = norm
+    extra.update(raw_policy=str(policy_path), raw_lipschitz_lipsdp=L_raw, certificate_L=L_star)
     save_policy(out, W, b, lipschitz_lipsdp=L_new, lipschitz_inf_product=L_inf, scale=s * raw.scale,
                 certificate_sha256=file_sha256(certificate_path), **extra)
-    return dict(out=str(out), scale=s, L_raw=raw.lipschitz_lipsdp, L_scaled=L_new, L_star=L_star,
+    return dict(out=str(out), scale=s, L_raw=L_raw, L_scaled=L_new, L_star=L_star,
                 L_inf_product=L_inf, certificate=str(certificate_path))
 
 

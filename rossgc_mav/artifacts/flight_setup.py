@@ -101,7 +101,8 @@ def load_setup(vehicle_path, certificate_path, policy_path) -> FlightSetup:
             raise StartupError(f"{policy_path}: a policy needs a certificate (--certificate)")
         try:
             policy = load_policy(policy_path)
-            check_against_certificate(policy, certificate_path, cert.lipschitz_bound)
+            check_against_certificate(policy, certificate_path, cert.lipschitz_bound,
+                                      getattr(cert, "state_scale", None))  # schema 1: always SI
         except PolicyError as e:
             raise StartupError(str(e)) from None
     return FlightSetup(vehicle, QuadModel.from_vehicle(vehicle), K, cert, policy)

@@ -10,7 +10,11 @@ by ``scale`` scales the Lipschitz constant by exactly ``scale``, paper §III-B).
 File keys: W0, b0, ..., Wk, bk (W_i shape (out, in)), ``lipschitz_lipsdp`` (l2 bound of the
 final weights, LipSDP-Neuron), ``lipschitz_inf_product`` (paper's inf-norm baseline),
 ``scale`` (factor applied to the last layer), ``certificate_sha256`` (sha256 of the certificate
-file the bound was checked against, or "" when none yet), plus free extra metadata.
+file the bound was checked against, or "" when none yet), plus free extra metadata. Optional extra
+key ``state_scale`` (12,) [SI units per unit of the weighted norm, each > 0]: both stored bounds
+are then in the weighted state norm, ||pi(s1) - pi(s2)||_2 <= L ||(s1 - s2) / state_scale||_2, i.e.
+the bounds of the net with first layer W0 @ diag(state_scale); absent: the plain SI 2-norm
+(m, rad, m/s, rad/s mixed). It must match the certificate's state_scale.
 """
 from __future__ import annotations
 
@@ -25,8 +29,8 @@ from numba import njit
 from rossgc_mav.artifacts.certificate import file_sha256
 from rossgc_mav.core.vehicle import N_INPUT, N_STATE
 
-__all__ = ["Policy", "PolicyError", "check_against_certificate", "forward", "local_jacobian", "load_policy",
-           "save_policy", "zero_output_at_origin"]
+__all__ = ["Policy", "PolicyError", "check_against_certificate", "describe_norm", "forward", "local_jacobian",
+           "load_policy", "same_norm", "save_policy", "weights_in_norm", "zero_output_at_origin"]
 
 ORIGIN_TOL = 1e-9  # |pi(0)| allowed [N]: the certificate's sector form needs pi(0) = 0
 _META = ("lipschitz_lipsdp", "lipschitz_inf_product", "scale", "certificate_sha256")
@@ -77,11 +81,34 @@ def zero_output_at_origin(weights, biases) -> list[np.ndarray]:
     return biases
 
 
+def weights_in_norm(weights, state_scale: np.ndarray | None) -> list[np.ndarray]:
+    """The layers of y -> pi(state_scale * y): first layer W0 @ diag(state_scale), so that their l2
+    Lipschitz bound is pi's bound in the norm ||s / state_scale||_2 (None: the SI weights, copied)."""
+    W = [np.array(w, dtype=float) for w in weights]
+    if state_scale is not None:
+        W[0] = W[0] * np.asarray(state_scale, dtype=float)[None, :]
+    return W
+
+
+def same_norm(a: np.ndarray | None, b: np.ndarray | None) -> bool:
+    """Whether two state_scale values (None: SI) define the same state norm."""
+    if a is None or b is None:
+        return a is None and b is None
+    return bool(np.allclose(a, b, rtol=1e-12, atol=0.0))
+
+
+def describe_norm(state_scale: np.ndarray | None) -> str:
+    """The state norm a bound is measured in, for messages."""
+    if state_scale is None:
+        return "SI 2-norm"
+    return f"weighted norm ||s / state_scale||_2, state_scale = {np.array2string(np.asarray(state_scale), precision=4)}"
+
+
 @dataclass(frozen=True, eq=False)
 class Policy:
     weights: tuple[np.ndarray, ...]  # W_i (out, in), read-only float64
     biases: tuple[np.ndarray, ...]
-    lipschitz_lipsdp: float  # l2 -> l2 bound [N per SI state unit] of these weights
+    lipschitz_lipsdp: float  # l2 -> l2 bound [N per unit of the state norm, see state_scale] of these weights
     lipschitz_inf_product: float  # inf-norm product baseline (paper Table 5)
     scale: float  # factor the last layer was multiplied by to meet L*
     certificate_sha256: str  # "" when not yet checked against a certificate
@@ -94,6 +121,11 @@ class Policy:
                                         tuple(np.ascontiguousarray(b, dtype=float) for b in self.biases)))
         if self.weights and self.weights[0].ndim == 2 and self.weights[0].shape[1] == N_STATE:
             self(np.zeros(N_STATE))  # load the compiled kernel now, not in the first control period
+
+    @property
+    def state_scale(self) -> np.ndarray | None:
+        """(12,) SI units per unit of the state norm the stored bounds are in; None: the SI 2-norm."""
+        return self.extra.get("state_scale")
 
     @property
     def layer_sizes(self) -> tuple[int, ...]:
@@ -194,14 +226,27 @@ def _from_doc(doc: dict, src: str) -> Policy:
     if np.max(np.abs(u0)) > ORIGIN_TOL:
         raise PolicyError(f"{src}: pi(0) = {np.array2string(u0, precision=3)} N, must be 0 within {ORIGIN_TOL} "
                           "(shift the last bias with zero_output_at_origin)")
+    state_scale = None
+    if "state_scale" in doc:
+        state_scale = _float_array(doc, "state_scale", src)
+        if state_scale.shape != (N_STATE,) or not np.all(state_scale > 0):
+            raise PolicyError(f"{src}: state_scale must have shape ({N_STATE},) with every entry > 0, "
+                              f"found {np.array2string(state_scale, precision=4)}")
+        state_scale.setflags(write=False)
     # A Jacobian norm anywhere is a lower bound on the Lipschitz constant: a stored bound below it is wrong
-    # (e.g. the weights were changed after the bound was computed).
-    probe = float(np.linalg.norm(local_jacobian(weights, biases, _PROBES), ord=2, axis=(-2, -1)).max())
+    # (e.g. the weights were changed after the bound was computed). In the weighted norm the gain is
+    # that of J @ diag(state_scale).
+    J = local_jacobian(weights, biases, _PROBES)
+    if state_scale is not None:
+        J = J * state_scale
+    probe = float(np.linalg.norm(J, ord=2, axis=(-2, -1)).max())
     if probe > meta["lipschitz_lipsdp"] * (1 + 1e-9):
         raise PolicyError(f"{src}: lipschitz_lipsdp = {meta['lipschitz_lipsdp']:.6g} is below the local "
                           f"gain {probe:.6g} of the stored weights: the bound does not belong to these weights")
     extra = {k: (np.asarray(v).item() if np.ndim(v) == 0 else np.asarray(v)) for k, v in doc.items()
              if k not in _META and not _LAYER_KEY.match(k)}
+    if state_scale is not None:
+        extra["state_scale"] = state_scale
     return Policy(weights=tuple(weights), biases=tuple(biases), certificate_sha256=sha, source=src,
                   extra=extra, **meta)
 
@@ -216,8 +261,10 @@ def _float_array(doc: dict, key: str, src: str) -> np.ndarray:
     return a
 
 
-def check_against_certificate(policy: Policy, certificate_path_or_sha: str | Path, L_cert: float) -> None:
-    """Raise PolicyError unless the policy's bound meets L_cert and it names this certificate file."""
+def check_against_certificate(policy: Policy, certificate_path_or_sha: str | Path, L_cert: float,
+                              state_scale: np.ndarray | None = None) -> None:
+    """Raise PolicyError unless the policy's bound is in the certificate's state norm (its
+    ``state_scale``, None: SI), meets L_cert there and the policy names this certificate file."""
     ref = str(certificate_path_or_sha)
     if ref and _SHA.match(ref) and not Path(ref).exists():
         sha = ref
@@ -226,6 +273,9 @@ def check_against_certificate(policy: Policy, certificate_path_or_sha: str | Pat
             sha = file_sha256(ref)
         except OSError as e:
             raise PolicyError(f"{policy.source}: cannot read certificate {ref}: {e.strerror or e}") from e
+    if not same_norm(policy.state_scale, state_scale):  # the two numbers are not comparable
+        raise PolicyError(f"{policy.source}: policy bound is in the {describe_norm(policy.state_scale)}, "
+                          f"certificate's L is in the {describe_norm(state_scale)} ({ref})")
     if policy.lipschitz_lipsdp > L_cert:
         raise PolicyError(f"{policy.source}: lipschitz_lipsdp = {policy.lipschitz_lipsdp:.6g} exceeds the "
                           f"certified bound L = {L_cert:.6g} of {ref}")

@@ -43,6 +43,10 @@ class SampledCertificate:
     verified: bool
     extra: dict = field(default_factory=dict)  # bounds, multipliers, remainder, check results ...
     source: str = "<certificate>"
+    # (12,) SI units per unit of the weighted state norm ||s||_W = ||s / state_scale||_2 that L is measured in
+    # (e.g. 0.2 m, 0.1 rad, 0.3 m/s, 0.5 rad/s: L then means N per "one typical deviation" whatever units a
+    # user picks); None: the plain SI 2-norm (m, rad, m/s, rad/s mixed)
+    state_scale: np.ndarray | None = None
 
     @property
     def delay_periods(self) -> int:
@@ -69,6 +73,8 @@ class SampledCertificate:
              "integral_gain": None if self.integral_gain is None else self.integral_gain.tolist(),
              "lipschitz_bound": self.lipschitz_bound, "P": self.P.tolist(), "level": self.level,
              "region": self.region, "assumptions": self.assumptions, "verified": self.verified}
+        if self.state_scale is not None:
+            d["state_scale"] = self.state_scale.tolist()
         d.update(self.extra)
         return d
 
@@ -112,12 +118,18 @@ def load_sampled_certificate(path: str | Path) -> SampledCertificate:
             raise CertificateError(f"{src}: region.{k} must be a number > 0, found {v!r}")
     if not isinstance(doc["verified"], bool):
         raise CertificateError(f"{src}: verified must be true or false")
+    scale = None
+    if doc.get("state_scale") is not None:
+        scale = _array(doc, "state_scale", (N_STATE,), src)
+        if np.any(scale <= 0):
+            raise CertificateError(f"{src}: state_scale must be > 0 in every entry, found {scale.tolist()}")
     return SampledCertificate(vehicle=doc["vehicle"], timing={"period_s": float(t["period_s"]), "delay_periods": d,
                                                               "motor_tau_s": float(t["motor_tau_s"])},
                               nominal_gain=K, integral_gain=Ki, lipschitz_bound=L, P=P, level=c,
                               region={k: float(reg[k]) for k in ("angle_rad", "yaw_rad", "rate_rad_s", "thrust_dev_N")},
                               assumptions=str(doc["assumptions"]), verified=doc["verified"],
-                              extra={k: v for k, v in doc.items() if k not in _CORE}, source=src)
+                              extra={k: v for k, v in doc.items() if k not in _CORE | {"state_scale"}}, source=src,
+                              state_scale=scale)
 
 
 def load_any_certificate(path: str | Path) -> Certificate | SampledCertificate:
