@@ -2,9 +2,9 @@
 and the sampled-data certificate of a new vehicle file end to end (schema 2: design + search + check).
 
     python tools/bench_certify.py [--vehicle vehicles/iris-codesign.toml] [--repeat 3]
-        [--sampled-vehicle vehicles/iris.toml] [--lqr-weights 10,10,3,1,0.1,10,1] [--region 0.1,0.1,0.8,6.0]
+        [--sampled-vehicle vehicles/iris.toml] [--lqr-weights 10,10,3,1,0.1,10,1] [--region 0.12,0.1,1.0,6.0]
         [--remainder-norm z_scale] [--rate-room 0.9] [--check-samples 100000] [--no-sampled]
-    (the sampled defaults: the shipped iris-sampled.json's command; jMAVSim's quad: --sampled-vehicle
+    (the sampled defaults: the shipped iris-sampled.json's region with its gain designed anew; jMAVSim's quad: --sampled-vehicle
     vehicles/jmavsim-quad.toml --lqr-weights 10,10,3,1,0.1,30,1 --region 0.1,0.1,1.0,3.5 --rate-room 0.5)
 """
 from __future__ import annotations
@@ -39,7 +39,7 @@ def main() -> None:
     ap.add_argument("--L", type=float, default=1.3)
     ap.add_argument("--sampled-vehicle", default=str(VEHICLES / "iris.toml"))
     ap.add_argument("--lqr-weights", default="10,10,3,1,0.1,10,1")
-    ap.add_argument("--region", default="0.1,0.1,0.8,6.0")
+    ap.add_argument("--region", default="0.12,0.1,1.0,6.0")
     ap.add_argument("--remainder-norm", default="z_scale", choices=("si", "z_scale"))
     ap.add_argument("--rate-room", type=float, default=0.9)
     ap.add_argument("--check-samples", type=int, default=100_000, help="as rossgc certify checks")

@@ -5,6 +5,10 @@ other discrete LQI weights on a vehicle (no SDP: a second or so each).
 
     python tools/bench_sampled_ceiling.py [--certificates certificates/iris-sampled.json ...]
         [--vehicle vehicles/iris.toml --weights 10,10,3,1,0.1,10,1 10,10,3,10,0.1,10,1 ...]
+        [--search 150 --decades 2 --seed 1]
+
+--search N: N random LQI weight vectors, each weight the shipped one times 10^U(-decades, decades), the
+largest ceilings among the stable ones: how high any gain of that family lets L go on the loop as it runs.
 """
 from __future__ import annotations
 
@@ -20,7 +24,8 @@ from rossgc_mav.core.model import QuadModel
 from rossgc_mav.core.paths import DATA_ROOT
 from rossgc_mav.core.vehicle import load_vehicle
 
-SHIPPED = ("certificates/iris-sampled.json", "certificates/jmavsim-quad-sampled.json")
+SHIPPED = ("certificates/iris-sampled.json", "certificates/iris-sampled-maxL.json",
+           "certificates/jmavsim-quad-sampled.json")
 
 
 def main() -> None:
@@ -29,6 +34,9 @@ def main() -> None:
     ap.add_argument("--vehicle", default="vehicles/iris.toml", help="vehicle for --weights")
     ap.add_argument("--weights", nargs="*", default=["10,10,3,1,0.1,10,1", "10,10,3,10,0.1,10,1",
                                                        "10,100,3,10,0.1,10,1", "10,10,30,10,0.1,10,1"])
+    ap.add_argument("--search", type=int, default=0, metavar="N", help="random weight vectors to try (default: none)")
+    ap.add_argument("--decades", type=float, default=2.0, help="--search: spread of each weight, decades either way")
+    ap.add_argument("--seed", type=int, default=1)
     a = ap.parse_args()
     print("certificate                              L cert   ceiling  L/ceiling  spectral radius")
     for rel in a.certificates:
@@ -46,8 +54,27 @@ def main() -> None:
         K, Ki = dlqi_gain(m, parse_weights(w), t.period_s)
         ceil, _ = small_gain_limit(m, K, Ki, t)
         print(f"{w:52s} {ceil:8.4f}  {spectral_radius(m, K, Ki, t):.5f}")
+    if a.search:
+        _search(m, t, a.search, a.decades, a.seed)
     print("\nceiling: no certificate with one quadratic V and |u_NN| <= L |s| exceeds it for that gain "
           "(bounded-real lemma at the hover centre, before alpha, sector bounds and the remainder)")
+
+
+def _search(m, t, n: int, decades: float, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    base = np.log10(parse_weights("10,10,3,1,0.1,10,1"))
+    found = []
+    for _ in range(n):
+        w = 10 ** (base + rng.uniform(-decades, decades, len(base)))
+        K, Ki = dlqi_gain(m, tuple(w), t.period_s)
+        rho = spectral_radius(m, K, Ki, t)
+        if rho < 1.0:
+            found.append((small_gain_limit(m, K, Ki, t, n_grid=200)[0], rho, w))
+    found.sort(key=lambda f: -f[0])
+    print(f"\nrandom search: {n} weight vectors within {decades:g} decades of 10,10,3,1,0.1,10,1, {len(found)} stable; "
+          "the largest ceilings:")
+    for ceil, rho, w in found[:5]:
+        print(f"{','.join(f'{x:.3g}' for x in w):52s} {ceil:8.4f}  {rho:.5f}")
 
 
 if __name__ == "__main__":

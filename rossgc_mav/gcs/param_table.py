@@ -12,7 +12,7 @@ Defaults are PX4's except where the flown behaviour needs another value (``px4_d
 PX4's, the description says why):
     MPC_XY_CRUISE   1 m/s, not 5: moves are min-snap references flown without attitude feed-forward
                     or a setpoint shaper; a 5 m move at 5 m/s peaks at 7.9 m/s^2 (39 deg of tilt),
-                    far outside the certified set (0.055 rad of roll/pitch in iris-sampled.json)
+                    far outside the certified set (0.11 rad of roll/pitch in iris-sampled.json)
     MPC_LAND_SPEED  0.5 m/s, not 0.7: the land detector's touchdown -> disarm times were measured at 0.5
     RTL_RETURN_ALT  1 m, not 60: the return as flown before the parameter existed (at the current
                     altitude, at least 1 m above home); a 60 m climb takes over 2 min at 1 m/s, and the

@@ -11,7 +11,7 @@ from rossgc_mav.core.paths import DATA_ROOT
 from rossgc_mav.core.vehicle import load_vehicle
 
 
-@pytest.mark.parametrize("name", ["iris-sampled.json", "jmavsim-quad-sampled.json"])
+@pytest.mark.parametrize("name", ["iris-sampled.json", "iris-sampled-maxL.json", "jmavsim-quad-sampled.json"])
 def test_shipped_schema2_certificates_stay_below_the_small_gain_ceiling(name):
     path = DATA_ROOT / "certificates" / name
     cert = load_sampled_certificate(path)

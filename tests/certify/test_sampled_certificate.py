@@ -28,6 +28,7 @@ def _forged(tmp_path, edit):
 
 
 @pytest.mark.parametrize("cert_name, vehicle_name, motor_tau_s", [("iris-sampled.json", "iris-lqi.toml", 0.02),
+                                                                   ("iris-sampled-maxL.json", "iris-lqi.toml", 0.02),
                                                                    ("jmavsim-quad-sampled.json", "jmavsim-quad-lqi.toml",
                                                                     0.005)])
 def test_shipped_sampled_certificate_passes_and_states_its_timing(cert_name, vehicle_name, motor_tau_s, capsys):
@@ -155,3 +156,23 @@ def test_a_forged_remainder_norm_is_refused(tmp_path):
     rep = check_sampled_certificate(_forged(tmp_path, lambda d: d["remainder"].update(norm="none")),
                                     n_samples=N)
     assert not rep.items["decrease_negative_definite"]["passed"]
+
+
+@pytest.mark.parametrize("cert_name, policy_name", [("iris-sampled.json", "iris-lqi.npz"),
+                                                     ("iris-sampled-maxL.json", "iris-lqi-maxL.npz"),
+                                                     ("jmavsim-quad-sampled.json", "jmavsim-quad-lqi.npz")])
+def test_each_shipped_certificate_flies_with_its_policy(cert_name, policy_name):
+    from rossgc_mav.artifacts.flight_setup import load_setup
+
+    cert = load_sampled_certificate(DATA_ROOT / "certificates" / cert_name)
+    setup = load_setup(DATA_ROOT / cert.vehicle["source"], DATA_ROOT / "certificates" / cert_name,
+                       DATA_ROOT / "policies" / policy_name)
+    assert setup.policy.lipschitz_lipsdp <= cert.lipschitz_bound
+
+
+def test_the_default_iris_certificate_reaches_the_flight_envelope_asked():
+    """The Iris level set (schema 2) reaches at least +-0.2 m in position and +-0.1 rad in roll/pitch
+    (the issue's ask for flight); extents sqrt(c (P^-1)_jj) of the lifted P."""
+    cert = load_sampled_certificate(SHIPPED)
+    ext = np.sqrt(cert.level * np.diag(np.linalg.inv(cert.P))[:12])
+    assert ext[:3].min() >= 0.2 and ext[3:5].min() >= 0.1, ext
