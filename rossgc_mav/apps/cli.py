@@ -44,6 +44,11 @@ def _train() -> ModuleType:
     return train
 
 
+def _sweep() -> ModuleType:
+    from rossgc_mav.apps import sweep
+    return sweep
+
+
 def _report() -> ModuleType:
     from rossgc_mav.apps import report
     return report
@@ -58,6 +63,7 @@ SUBCOMMANDS: dict[str, tuple[Callable[[], ModuleType], str]] = {
     "check": (_check, "independently check a certificate file"),
     "lipschitz": (_lipschitz, "Lipschitz estimates of a policy file"),
     "train": (_train, "train the NN policy with PPO and export a scaled .npz"),
+    "sweep": (_sweep, "certify x train x fly over candidate gains, L shares and seeds, on Ray"),
     "report": (_report, "plots (PNG) from a flight log (.mcap)"),
 }
 

@@ -85,6 +85,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     s.add_argument("--policy", default=None, help="raw policy .npz to scale")
     s.add_argument("--certificate", default=None, help="certificate JSON (default: the only one in certificates/)")
     s.add_argument("--margin", type=float, default=0.98, help="scale s = margin * L*/L_LipSDP (default %(default)s)")
+    s.add_argument("--scale-up", action="store_true",
+                   help="also scale a policy whose bound is below margin * L* up to it (a Lipschitz-aware policy: "
+                        "use the certified room); default: such a policy is kept as trained")
 
 
 # --- export -------------------------------------------------------------------------------
@@ -315,7 +318,7 @@ def _default_certificate() -> Path:
 
 
 def scale_policy(policy_path: str | Path, certificate_path: str | Path, out: str | Path,
-                 margin: float = 0.98) -> dict:
+                 margin: float = 0.98, up: bool = False) -> dict:
     """Multiply the last layer of a raw policy by s = min(1, margin * L* / L_LipSDP), recompute
     LipSDP on the result and write it with the certificate's sha256. Both bounds are in the
     certificate's state norm (its state_scale, written into the output; None: SI). Raises ValueError
@@ -341,7 +344,9 @@ def scale_policy(policy_path: str | Path, certificate_path: str | Path, out: str
     norm = getattr(cert, "state_scale", None)  # schema 1: always SI
     # The raw file's stored bound is in its own norm; in another one it says nothing about L*.
     L_raw = raw.lipschitz_lipsdp if same_norm(raw.state_scale, norm) else lipschitz_bounds(raw.weights, norm)[0]
-    s = min(1.0, margin * L_star / L_raw) if L_raw > 0 else 1.0
+    s = margin * L_star / L_raw if L_raw > 0 else 1.0
+    if not up:  # a policy already inside margin * L* is kept as trained unless asked to use the room
+        s = min(1.0, s)
     W = [np.array(w) for w in raw.weights]
     b = [np.array(x) for x in raw.biases]
     W[-1], b[-1] = s * W[-1], s * b[-1]
@@ -366,7 +371,7 @@ def run(args) -> int:
             return 2
         cert = Path(args.certificate) if args.certificate else _default_certificate()
         try:
-            info = scale_policy(args.policy, cert, args.out, args.margin)
+            info = scale_policy(args.policy, cert, args.out, args.margin, up=args.scale_up)
         except (ValueError, OSError) as e:
             print(f"rossgc train --scale-only: {e}", file=sys.stderr)
             return 1

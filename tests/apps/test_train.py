@@ -136,6 +136,10 @@ def test_scale_only_meets_certificate(trained, tmp_path):
     loose = write_certificate(tmp_path / "loose.json", 10 * raw.lipschitz_lipsdp)
     info = train.scale_policy(trained / "raw.npz", loose, tmp_path / "same.npz")
     assert info["scale"] == 1.0
+    # unless asked to use the room (a Lipschitz-aware policy): then up to 0.98 L* as well
+    up = train.scale_policy(trained / "raw.npz", loose, tmp_path / "up.npz", up=True)
+    assert up["scale"] == pytest.approx(0.98 * 10) and up["L_scaled"] == pytest.approx(0.98 * up["L_star"], rel=1e-3)
+    assert up["L_scaled"] <= up["L_star"]
 
 
 def test_scale_only_refuses(trained, tmp_path, capsys):
