@@ -117,8 +117,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--alpha", default="random", help="random | off | fixed:a,b,c,d (plant variation)")
     p.add_argument("--source", choices=tuple(ESTIMATORS), default="sensors")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--mass-scale", type=_positive_scale, default=1.0,
+                   help="the simulated plant's mass / the vehicle file's (default 1; e.g. 1.1: 10 %% heavier than "
+                        "the controller and the certificate assume)")
     p.add_argument("--no-report", action="store_true", help="skip the PNGs")
     p.add_argument("--jobs", type=int, default=2, help="scenarios flown at once (default 2)")
+
+
+def _positive_scale(text: str) -> float:
+    x = float(text)
+    if not 0.5 <= x <= 2.0:
+        raise argparse.ArgumentTypeError(f"must be a mass ratio in [0.5, 2], found {text!r}")
+    return x
 
 
 def _positive(text: str) -> float:
@@ -151,8 +161,9 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     todo = scenarios(args.short, governor=not args.no_governor, with_nn=policy_path is not None,
                      step_s=args.step_s, traj_s=args.s_traj_s)
+    profile = _profile(args.profile, args.wind)
     jobs = [(sc, setup, out, args.alpha, args.source, args.seed, not args.no_report, args.governor_fraction,
-             _profile(args.profile, args.wind)) for sc in todo]
+             profile, args.mass_scale) for sc in todo]
     _preload(setup.vehicle)
     if args.jobs > 1 and len(jobs) > 1:
         with mp.get_context("fork").Pool(min(args.jobs, len(jobs))) as pool:
@@ -160,9 +171,9 @@ def run(args: argparse.Namespace) -> int:
     else:
         results = [fly_scenario(*j) for j in jobs]
     (out / "summary.json").write_text(json.dumps(results, indent=1) + "\n")
-    wind = jobs[0][-1].wind
+    wind = profile.wind
     print(f"profile {args.profile} (wind {'none' if wind is None else f'{wind.mean_m_s:g} m/s'}); vehicle {setup.vehicle.source}; certificate {cert_path or '-'}; "
-          f"policy {policy_path or '-'}")
+          f"policy {policy_path or '-'}" + (f"; plant mass x{args.mass_scale:g}" if args.mass_scale != 1.0 else ""))
     print(_table(results))
     pngs = sum(r["plots"] for r in results)
     print(f"rossgc fly: {len(todo)} logs, {pngs} plots, summary.json in {out} ({time.monotonic() - t_wall:.1f} s)")
@@ -196,11 +207,11 @@ def _preload(vehicle) -> None:
 
 
 def fly_scenario(sc: Scenario, setup, out: Path, alpha: str, source: str, seed: int, plots: bool = True,
-                 governor_fraction: float = GOVERNOR_FRACTION, profile=None) -> dict:
+                 governor_fraction: float = GOVERNOR_FRACTION, profile=None, mass_scale: float = 1.0) -> dict:
     """Fly one scenario with the checked ``setup`` (artifacts.flight_setup.FlightSetup) against its own SITL in this
     process, on the SITL ``profile`` (a sim.profile.SimProfile; None: ideal, the paper's in-air runs;
-    any other flies from the ground); log it to <out>/<name>.mcap, plot it to <out>/<name>-report/,
-    return its metrics."""
+    any other flies from the ground), the plant mass_scale times as heavy as the vehicle file says; log
+    it to <out>/<name>.mcap, plot it to <out>/<name>-report/, return its metrics."""
     from sim.plant import AlphaSpec
     from sim.profile import IDEAL
     from sim.px4_sim import Px4Sim
@@ -215,11 +226,12 @@ def fly_scenario(sc: Scenario, setup, out: Path, alpha: str, source: str, seed: 
     flown = setup if sc.nn else replace(setup, policy=None)
     sim_profile = profile or IDEAL
     ground = sim_profile.name != "ideal"
+    plant = replace(setup.vehicle, mass_kg=setup.vehicle.mass_kg * mass_scale)  # the controller keeps the file's
     if ground:  # from the ground: ground level 0, the vehicle resting on it, disarmed
-        sim = Px4Sim.for_vehicle(setup.vehicle, ("127.0.0.1", 0), lockstep=True, seed=seed,
+        sim = Px4Sim.for_vehicle(plant, ("127.0.0.1", 0), lockstep=True, seed=seed,
                                  alpha=AlphaSpec.parse(alpha), physics_rate_hz=PHYSICS_RATE_HZ, profile=sim_profile)
     else:  # the paper's runs: from a hover at the reference altitude, no ground plane
-        sim = Px4Sim.for_vehicle(setup.vehicle, ("127.0.0.1", 0), lockstep=True, seed=seed,
+        sim = Px4Sim.for_vehicle(plant, ("127.0.0.1", 0), lockstep=True, seed=seed,
                                  alpha=AlphaSpec.parse(alpha), ground_z_m=None,
                                  initial_thrusts_N=setup.model.hover_thrust, physics_rate_hz=PHYSICS_RATE_HZ)
     n, e, _ = sim.sensors.earth_field_ned

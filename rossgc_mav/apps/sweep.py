@@ -61,6 +61,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--n-envs", type=int, default=16, help="batched envs per training run")
     p.add_argument("--eval-seeds", nargs="+", type=int, default=[0])
     p.add_argument("--wind", type=float, default=None, metavar="M_S", help="mean wind [m/s] (default: the profile's)")
+    p.add_argument("--mass-scale", type=float, default=1.0,
+                   help="the flown plant's mass / the vehicle file's (e.g. 1.1; default %(default)s)")
     p.add_argument("--step-s", type=float, default=20.0, help="longest step flight [s simulated]")
     p.add_argument("--s-traj-s", type=float, default=25.0, help="longest S-trajectory flight [s simulated]")
     p.add_argument("--out", default=None, help="sweep directory (default runs/sweep-<UTC time>); re-use it to resume")
@@ -87,6 +89,7 @@ class Plan:
     n_envs: int
     eval_seeds: tuple[int, ...]
     wind: float | None
+    mass_scale: float
     step_s: float
     traj_s: float
     out: str
@@ -100,13 +103,15 @@ def _plan(args) -> Plan:
             raise ValueError(f"--weights {w}: the sweep designs LQI gains, 7 weights (the last q_int)")
     if not all(0 < f < 1 for f in args.L_fractions):
         raise ValueError(f"--L-fractions must each lie in (0, 1), found {args.L_fractions}")
+    if not 0.5 <= args.mass_scale <= 2.0:
+        raise ValueError(f"--mass-scale must be a mass ratio in [0.5, 2], found {args.mass_scale:g}")
     if args.timesteps <= 0 or args.certify_iters < 1 or args.check_samples < 1:
         raise ValueError("--timesteps, --certify-iters and --check-samples must be positive")
     out = Path(args.out) if args.out else RUNS / time.strftime("sweep-%Y%m%d-%H%M%S", time.gmtime())
     return Plan(str(Path(args.vehicle).resolve()), tuple(args.weights), args.region, args.remainder_norm,
                 args.rate_room, args.certify_iters, args.check_samples, tuple(args.L_fractions),
                 tuple(args.train_seeds), args.timesteps, args.lipschitz_aware, args.n_envs, tuple(args.eval_seeds),
-                args.wind, args.step_s, args.s_traj_s, str(out.resolve()))
+                args.wind, args.mass_scale, args.step_s, args.s_traj_s, str(out.resolve()))
 
 
 def _cached(path: Path, make):
@@ -204,7 +209,7 @@ def _fly(plan: Plan, gain: dict, policy: str | None, nn: bool, governed: bool, e
     for kind, dur in (("step", plan.step_s), ("s-traj", plan.traj_s)):
         sc = Scenario(kind.replace("-", "_"), kind, nn, governed, dur)
         m = fly_scenario(sc, setup, out, "random", "sensors", eval_seed, plots=False,
-                         profile=_profile("realistic", plan.wind))
+                         profile=_profile("realistic", plan.wind), mass_scale=plan.mass_scale)
         rows.append({"scenario": kind, "rms_m": m["rms_error_m"], "max_m": m["max_error_m"],
                      "final_m": m["final_error_m"], "settle_s": m["settling_s"], "path_done_s": m["path_done_s"],
                      "path_pct": m["path_pct"], "v_ok_pct": m["certified_pct"], "fallbacks": m["fallbacks"],
@@ -313,7 +318,8 @@ def run(args) -> int:
 # seed lists may change: each result is named by its own candidate and seeds)
 _SHAPING = {"vehicle": "--vehicle", "region": "--region", "remainder_norm": "--remainder-norm",
             "rate_room": "--rate-room", "certify_iters": "--certify-iters", "check_samples": "--check-samples",
-            "timesteps": "--timesteps", "n_envs": "--n-envs", "wind": "--wind", "step_s": "--step-s",
+            "timesteps": "--timesteps", "n_envs": "--n-envs", "wind": "--wind", "mass_scale": "--mass-scale",
+            "step_s": "--step-s",
             "traj_s": "--s-traj-s"}
 
 

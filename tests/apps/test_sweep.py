@@ -18,7 +18,7 @@ G = "g10_10_3_1_0.1_10_1"  # the candidate's files are named by its weights
 def _args(out):
     return ["sweep", "--vehicle", str(DATA_ROOT / "vehicles" / "iris.toml"), "--weights", "10,10,3,1,0.1,10,1",
             "--certify-iters", "1", "--check-samples", "2000", "--L-fractions", "0.5", "--train-seeds", "0",
-            "--timesteps", "2048", "--n-envs", "2", "--eval-seeds", "0", "--step-s", "2", "--s-traj-s", "2",
+            "--timesteps", "2048", "--n-envs", "2", "--eval-seeds", "0", "--step-s", "2", "--s-traj-s", "2", "--mass-scale", "1.1",
             "--out", str(out), "--num-cpus", "2", "--no-progress"]
 
 

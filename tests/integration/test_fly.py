@@ -9,6 +9,7 @@ from rossgc_mav.apps import cli
 from rossgc_mav.flight.log.flightlog import read_log
 from rossgc_mav.flight.monitor import Mode
 from rossgc_mav.artifacts.standins import standin_certificate, standin_policy
+from rossgc_mav.core.paths import DATA_ROOT
 
 
 @pytest.fixture(scope="module")
@@ -95,3 +96,20 @@ def test_fly_realistic_default_arms_takes_off_flies_lands_and_disarms_every_scen
     assert truth[-1][2] == pytest.approx(0.0, abs=0.05)
     motors = [m["thrust_N"] for _, m in log["/control"]]
     assert all(sum(m) == 0 for m in motors[:10]) and sum(motors[-1]) == 0  # disarmed: zero at both ends
+
+
+def test_mass_scale_flies_a_heavier_plant_than_the_file(tmp_path):
+    """--mass-scale changes the simulated plant only: lockstep flights are deterministic, so the same
+    flight with a 20 % heavier plant must differ, and sag more while the integrator takes the weight."""
+    from rossgc_mav.apps.fly import Scenario, fly_scenario
+    from rossgc_mav.artifacts.flight_setup import load_setup
+
+    setup = load_setup(DATA_ROOT / "vehicles" / "iris-lqi.toml", DATA_ROOT / "certificates" / "iris-sampled.json", None)
+    sc = Scenario("step_pd", "step", False, False, 2.0)
+    (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()
+    same = fly_scenario(sc, setup, tmp_path / "a", "off", "state", 0, plots=False)
+    heavy = fly_scenario(sc, setup, tmp_path / "b", "off", "state", 0, plots=False, mass_scale=1.2)
+    assert same["completed"] and heavy["completed"]
+    assert heavy["rms_error_m"] > same["rms_error_m"]
+    with pytest.raises(SystemExit):
+        cli.main(["fly", "--mass-scale", "3", "--out", str(tmp_path / "c")])
