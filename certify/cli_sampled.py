@@ -18,7 +18,7 @@ from .lqi import dlqi_gain, parse_numbers, parse_weights
 from .sampled import state_scale_from_groups
 from .sampled_pipeline import Region, certificate_from_outcome, certify_sampled, norm_text
 
-__all__ = ["run_sampled", "parse_region", "parse_state_norm"]
+__all__ = ["checked_certificate", "run_sampled", "parse_region", "parse_state_norm"]
 
 
 def parse_region(text: str | None, vehicle: Vehicle) -> Region:
@@ -51,6 +51,14 @@ def _options(args: argparse.Namespace) -> str:
     if getattr(args, "state_norm", None):
         out += f" --state-norm {args.state_norm}"
     return out
+
+
+def checked_certificate(vehicle: Vehicle, K, Ki, out, n_samples: int, progress=None):
+    """(certificate, check report) of a successful certify_sampled outcome: the independent check run on it,
+    its verdict and items written into the certificate (verified true only when it passes)."""
+    cert = certificate_from_outcome(vehicle, K, Ki, out)
+    rep = check_sampled_certificate(cert, n_samples=n_samples, progress=progress)
+    return type(cert)(**{**cert.__dict__, "verified": rep.passed, "extra": {**cert.extra, "check": rep.items}}), rep
 
 
 def run_sampled(args: argparse.Namespace, vehicle: Vehicle) -> int:
@@ -86,9 +94,8 @@ def run_sampled(args: argparse.Namespace, vehicle: Vehicle) -> int:
     if weights is not None:  # the certificate covers the file the gain is written to
         vehicle = write_codesigned_vehicle(Path(args.vehicle), out_toml, K, {"source": src}, Ki=Ki)
         print(f"gain written to {out_toml} ({src})")
-    cert = certificate_from_outcome(vehicle, K, Ki, out)
-    rep = check_sampled_certificate(cert, n_samples=args.check_samples, progress=lambda m: print(m, file=sys.stderr))
-    cert = type(cert)(**{**cert.__dict__, "verified": rep.passed, "extra": {**cert.extra, "check": rep.items}})
+    cert, rep = checked_certificate(vehicle, K, Ki, out, args.check_samples,
+                                    progress=lambda m: print(m, file=sys.stderr))
     cert.save(args.out)
     ext = out.level_info["extent_s"]
     print(f"L = {out.L:.4g} (decrease LMI feasible up to {out.L_margin:.4g}; norm: {norm_text(state_scale)}); "

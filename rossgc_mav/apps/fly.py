@@ -161,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     todo = scenarios(args.short, governor=not args.no_governor, with_nn=policy_path is not None,
                      step_s=args.step_s, traj_s=args.s_traj_s)
-    profile = _profile(args.profile, args.wind)
+    profile = profile_named(args.profile, args.wind)
     jobs = [(sc, setup, out, args.alpha, args.source, args.seed, not args.no_report, args.governor_fraction,
              profile, args.mass_scale) for sc in todo]
     _preload(setup.vehicle)
@@ -180,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
     return 0 if all(r["completed"] for r in results) else 1
 
 
-def _profile(name: str, wind_m_s: float | None):
+def profile_named(name: str, wind_m_s: float | None):
     """The SITL profile ``name`` (sim/profile.py), its mean wind replaced by wind_m_s [m/s] when given."""
     from sim.profile import PROFILES
     from sim.wind import WindSpec

@@ -139,11 +139,10 @@ def certify_gain(plan: Plan, i: int) -> dict:
     or {"refused": why}."""
     gid = gain_id(plan.weights[i])
     def make():
-        from certify.check_sampled import check_sampled_certificate
-        from certify.cli_sampled import parse_region
+        from certify.cli_sampled import checked_certificate, parse_region
         from certify.design import write_codesigned_vehicle
         from certify.lqi import dlqi_gain, parse_weights
-        from certify.sampled_pipeline import certificate_from_outcome, certify_sampled
+        from certify.sampled_pipeline import certify_sampled
         from rossgc_mav.core.model import QuadModel
         from rossgc_mav.core.vehicle import load_vehicle
 
@@ -161,9 +160,7 @@ def certify_gain(plan: Plan, i: int) -> dict:
         row = {"gain": gid, "weights": plan.weights[i], "vehicle": str(d / f"{gid}.toml")}
         if out.refused:
             return {**row, "refused": out.refused}
-        cert = certificate_from_outcome(vehicle, K, Ki, out)
-        rep = check_sampled_certificate(cert, n_samples=plan.check_samples)
-        cert = type(cert)(**{**cert.__dict__, "verified": rep.passed, "extra": {**cert.extra, "check": rep.items}})
+        cert, rep = checked_certificate(vehicle, K, Ki, out, plan.check_samples)
         cert.save(d / f"{gid}.json")
         if not rep.passed:
             return {**row, "refused": f"the independent check failed: {rep.summary()}"}
@@ -199,7 +196,7 @@ def train_policy(plan: Plan, gain: dict, seed: int) -> dict:
 
 
 def _fly(plan: Plan, gain: dict, policy: str | None, nn: bool, governed: bool, eval_seed: int, name: str) -> list[dict]:
-    from rossgc_mav.apps.fly import Scenario, _profile, fly_scenario
+    from rossgc_mav.apps.fly import Scenario, fly_scenario, profile_named
     from rossgc_mav.artifacts.flight_setup import load_setup
 
     setup = load_setup(gain["vehicle"], gain["certificate"], policy)
@@ -209,7 +206,7 @@ def _fly(plan: Plan, gain: dict, policy: str | None, nn: bool, governed: bool, e
     for kind, dur in (("step", plan.step_s), ("s-traj", plan.traj_s)):
         sc = Scenario(kind.replace("-", "_"), kind, nn, governed, dur)
         m = fly_scenario(sc, setup, out, "random", "sensors", eval_seed, plots=False,
-                         profile=_profile("realistic", plan.wind), mass_scale=plan.mass_scale)
+                         profile=profile_named("realistic", plan.wind), mass_scale=plan.mass_scale)
         rows.append({"scenario": kind, "rms_m": m["rms_error_m"], "max_m": m["max_error_m"],
                      "final_m": m["final_error_m"], "settle_s": m["settling_s"], "path_done_s": m["path_done_s"],
                      "path_pct": m["path_pct"], "v_ok_pct": m["certified_pct"], "fallbacks": m["fallbacks"],

@@ -113,10 +113,15 @@ def test_save_refuses_invalid(tmp_path):
     assert not (tmp_path / "a.npz").exists()
 
 
-def test_check_against_certificate(tmp_path):
+def _any_certificate(tmp_path):
+    """(path, sha256) of a file check_against_certificate can name (it reads only the bytes' hash)."""
     cert = tmp_path / "c.json"
     cert.write_text('{"any": "bytes"}\n')
-    sha = file_sha256(cert)
+    return cert, file_sha256(cert)
+
+
+def test_check_against_certificate(tmp_path):
+    cert, sha = _any_certificate(tmp_path)
     W, b = _net()
     p = load_policy(save_policy(tmp_path / "a.npz", W, b, **_meta(certificate_sha256=sha)))
     check_against_certificate(p, cert, L_cert=50.0)

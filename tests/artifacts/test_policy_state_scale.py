@@ -9,12 +9,11 @@ import pytest
 from certify.lipschitz import lipsdp_neuron
 from rossgc_mav.apps import train
 from rossgc_mav.apps.cli import main as cli_main
-from rossgc_mav.artifacts.certificate import file_sha256
 from rossgc_mav.artifacts.flight_setup import StartupError, load_setup
 from rossgc_mav.artifacts.policy import PolicyError, check_against_certificate, load_policy, save_policy
 from rossgc_mav.artifacts.sampled_certificate import load_sampled_certificate
 from rossgc_mav.core.paths import CERTIFICATES, DATA_ROOT, POLICIES
-from test_policy import _doc, _meta, _net, _save_raw
+from test_policy import _any_certificate, _doc, _meta, _net, _save_raw
 
 SCALE = np.r_[[0.2] * 3, [0.1] * 3, [0.3] * 3, [0.5] * 3]  # m, rad, m/s, rad/s per unit of the weighted norm
 
@@ -65,9 +64,7 @@ def test_probe_check_is_in_the_weighted_norm(tmp_path):
 
 
 def test_check_against_certificate_compares_norms(tmp_path):
-    cert = tmp_path / "c.json"
-    cert.write_text('{"any": "bytes"}\n')
-    sha = file_sha256(cert)
+    cert, sha = _any_certificate(tmp_path)
     W, b = _net()
     si = load_policy(save_policy(tmp_path / "si.npz", W, b, **_meta(certificate_sha256=sha)))
     weighted = load_policy(save_policy(tmp_path / "w.npz", W, b, **_meta(certificate_sha256=sha), state_scale=SCALE))
